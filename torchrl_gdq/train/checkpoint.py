@@ -1,0 +1,94 @@
+"""Atomic, code-free checkpoints.
+
+A checkpoint is a folder ``ckpt-<frames>/`` holding ``state.pt`` (tensors, numbers, strings and
+containers of them only, loaded with ``torch.load(weights_only=True)``) and, optionally,
+``buffer/`` (the replay buffer with its priorities, in torchrl's memmap format). The folder is
+written under a temporary name and renamed when complete, then ``latest`` is replaced
+atomically: a run killed mid-write leaves the previous checkpoint intact. Loading never runs
+code from the file.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "latest_checkpoint"]
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that is missing, truncated or corrupted."""
+
+
+def save_checkpoint(
+    run_dir: str | Path,
+    name: str,
+    state: dict[str, Any],
+    write_buffer: Callable[[Path], None] | None = None,
+) -> Path:
+    """Write ``run_dir/name`` atomically and point ``run_dir/latest`` at it.
+
+    Args:
+        run_dir: the run folder.
+        name: checkpoint folder name, e.g. ``"ckpt-000100000"``.
+        state: plain state (``weights_only``-loadable).
+        write_buffer: called with the folder where the replay buffer must be dumped.
+    """
+    run_dir = Path(run_dir)
+    final = run_dir / name
+    tmp = run_dir / f".{name}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    torch.save(state, tmp / "state.pt")
+    if write_buffer is not None:
+        write_buffer(tmp / "buffer")
+    (tmp / "COMPLETE").write_text("ok\n")
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    pointer = run_dir / ".latest.tmp"
+    pointer.write_text(name + "\n")
+    os.replace(pointer, run_dir / "latest")
+    return final
+
+
+def latest_checkpoint(run_dir: str | Path) -> Path:
+    """The folder named by ``run_dir/latest``."""
+    run_dir = Path(run_dir)
+    pointer = run_dir / "latest"
+    if not pointer.is_file():
+        raise CheckpointError(f"{run_dir} has no checkpoint (no 'latest' file)")
+    return run_dir / pointer.read_text().strip()
+
+
+def load_checkpoint(path: str | Path) -> tuple[dict[str, Any], Path | None]:
+    """Read a checkpoint folder (or a run folder, meaning its latest checkpoint).
+
+    Returns:
+        ``(state, buffer_dir)``; ``buffer_dir`` is None when the buffer was not saved.
+
+    Raises:
+        CheckpointError: the folder is incomplete, or ``state.pt`` is truncated or corrupted.
+    """
+    path = Path(path)
+    if (path / "latest").is_file():
+        path = latest_checkpoint(path)
+    if not (path / "state.pt").is_file():
+        raise CheckpointError(f"{path} is not a checkpoint: it has no state.pt")
+    if not (path / "COMPLETE").is_file():
+        raise CheckpointError(f"checkpoint {path} is incomplete (no COMPLETE marker)")
+    try:
+        state = torch.load(path / "state.pt", map_location="cpu", weights_only=True)
+    except Exception as err:  # truncated zip, bad pickle, non-weights content
+        raise CheckpointError(
+            f"checkpoint {path / 'state.pt'} is truncated or corrupted: {err}"
+        ) from err
+    if not isinstance(state, dict) or "format" not in state:
+        raise CheckpointError(f"checkpoint {path / 'state.pt'} is not a torchrl_gdq checkpoint")
+    buffer_dir = path / "buffer"
+    return state, buffer_dir if buffer_dir.is_dir() else None

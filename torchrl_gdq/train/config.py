@@ -1,0 +1,374 @@
+"""Validated training configuration: dataclasses, YAML files and ``key=value`` overrides.
+
+Every field has a type and, where it matters, a range or a set of choices. Unknown keys, wrong
+types and impossible values are refused with a :class:`ConfigError` naming the key, the value
+and what is allowed.
+
+Example:
+    >>> cfg = load_config(overrides=["algo=qmix", "env.n_robots=2", "replay.batch_size=64"])
+    >>> cfg.algo.name, cfg.env.n_robots, cfg.replay.batch_size
+    ('qmix', 2, 64)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+__all__ = [
+    "ConfigError",
+    "TrainConfig",
+    "load_config",
+    "config_to_dict",
+    "config_from_dict",
+    "save_config",
+]
+
+
+class ConfigError(ValueError):
+    """A configuration key, type or value that cannot be used."""
+
+
+@dataclass
+class EnvConfig:
+    """Which task, and how many copies of it run side by side."""
+
+    name: Literal["navigation", "coop_nav"] = "navigation"
+    map: str = "train"  # built-in map name or a JSON/YAML file (navigation)
+    n_robots: int = 4
+    num_envs: int = 16
+    epoch_timeout: int = 500  # steps per robot epoch (navigation)
+    horizon: int = 2000  # env steps before a global truncation
+    history: int = 0  # observation window for the recurrent core (0: none)
+    lidar_noise: float = 0.0
+    backend: Literal["vmas", "pettingzoo"] = "vmas"  # coop_nav only
+    max_steps: int = 25  # coop_nav episode length
+
+
+@dataclass
+class ModelConfig:
+    """The robots' dueling, action-branching Q-network."""
+
+    core: Literal["mlp", "lstm"] = "mlp"
+    num_cells: tuple[int, ...] = (128, 128)  # MLP core hidden layers
+    activation: Literal["relu", "tanh", "elu"] = "relu"
+    stream_cells: int = 64  # hidden layer of each V / A stream (0: linear heads)
+    share_params: bool = False
+
+
+@dataclass
+class AlgoConfig:
+    """The learning rule. Only ``loss`` and the mixer differ between algorithms."""
+
+    name: Literal["gdq", "qmix", "vdn", "iql"] = "gdq"
+    gamma: float = 0.99
+    n_step: int = 3
+    loss_function: Literal["l2", "smooth_l1"] = "smooth_l1"
+    agent_target: bool = True  # per-robot target network with double-Q selection
+    target_update: Literal["soft", "hard"] = "soft"
+    tau: float = 0.005  # soft update rate
+    hard_update_interval: int = 500  # optimisation steps between hard updates
+    # GDQ-only switches (see docs/gdq-stability.md)
+    global_value_weight: float = 1.0  # share of V_G' in the robot target (1: the paper)
+    team_reward: Literal["mean", "sum"] = "mean"
+    global_termination: Literal["survival", "all", "none"] = "survival"
+    global_value_source: Literal["target", "online"] = "target"
+    mixing_embed_dim: int = 32  # QMIX
+
+
+@dataclass
+class ReplayConfig:
+    """Prioritized replay of n-step transitions."""
+
+    capacity: int = 200_000
+    batch_size: int = 256
+    prioritized: bool = True
+    alpha: float = 0.6
+    beta_start: float = 0.4
+    beta_end: float = 1.0
+    warmup_frames: int = 2_000  # transitions collected before the first update
+
+
+@dataclass
+class OptimConfig:
+    """Adam with gradient clipping and an optional schedule."""
+
+    lr: float = 5e-4
+    grad_clip: float = 10.0  # max gradient norm (0: off)
+    lr_schedule: Literal["constant", "linear", "cosine"] = "constant"
+    lr_end_factor: float = 0.1
+    updates_per_batch: int = 4  # optimisation steps per collected batch
+
+
+@dataclass
+class ExplorationConfig:
+    """Linear epsilon schedule, per robot and per branch."""
+
+    eps_start: float = 1.0
+    eps_end: float = 0.05
+    anneal_frames: int = 60_000
+
+
+@dataclass
+class EvalConfig:
+    """Periodic greedy evaluation (on the unseen map for navigation)."""
+
+    map: str = "test"
+    interval_frames: int = 50_000  # 0: only at the end
+    num_envs: int = 8
+    steps: int = 1000
+    seed: int = 12345  # the same goals for every algorithm
+    gif: bool = True
+
+
+@dataclass
+class LoggingConfig:
+    """Where metrics go."""
+
+    run_dir: str = "runs"
+    run_name: str = ""  # default: <algo>-n<robots>-s<seed>-<time>
+    backends: tuple[str, ...] = ("csv",)  # any of csv, wandb, tensorboard
+    wandb_mode: Literal["offline", "online", "disabled"] = "offline"
+    wandb_project: str = "torchrl_gdq"
+    interval_frames: int = 5_000
+    progress: bool = True
+
+
+@dataclass
+class CheckpointConfig:
+    """Periodic, atomic checkpoints that resume bit-for-bit."""
+
+    interval_frames: int = 100_000  # 0: only the final one
+    keep_buffer: bool = True  # include the replay buffer with its priorities
+
+
+@dataclass
+class TrainConfig:
+    """The whole run. ``total_frames`` counts env steps of all robots' teams (one per env)."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    algo: AlgoConfig = field(default_factory=AlgoConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    seed: int = 0
+    device: str = "cpu"
+    total_frames: int = 300_000
+    time_budget_s: float = 0.0  # stop after this many seconds of training (0: no limit)
+    frames_per_batch: int = 128  # transitions per collector batch (a multiple of num_envs)
+    threads: int = 1  # torch threads of the training process
+
+    def __post_init__(self) -> None:
+        _check_ranges(self)
+
+
+# ---------------------------------------------------------------------------------------------
+# Ranges checked after every change. Each entry: key -> (predicate, what is allowed).
+_RANGES: dict[str, tuple[typing.Callable[[Any], bool], str]] = {
+    "env.n_robots": (lambda v: v >= 1, "an integer >= 1"),
+    "env.num_envs": (lambda v: v >= 1, "an integer >= 1"),
+    "env.epoch_timeout": (lambda v: v >= 1, "an integer >= 1"),
+    "env.horizon": (lambda v: v >= 1, "an integer >= 1"),
+    "env.history": (lambda v: v >= 0, "an integer >= 0"),
+    "env.lidar_noise": (lambda v: v >= 0, "a float >= 0"),
+    "env.max_steps": (lambda v: v >= 1, "an integer >= 1"),
+    "model.num_cells": (lambda v: len(v) >= 1 and all(c >= 1 for c in v), "positive layer widths"),
+    "model.stream_cells": (lambda v: v >= 0, "an integer >= 0"),
+    "algo.gamma": (lambda v: 0.0 <= v <= 1.0, "a float in [0, 1]"),
+    "algo.n_step": (lambda v: v >= 1, "an integer >= 1"),
+    "algo.tau": (lambda v: 0.0 < v <= 1.0, "a float in (0, 1]"),
+    "algo.hard_update_interval": (lambda v: v >= 1, "an integer >= 1"),
+    "algo.global_value_weight": (lambda v: 0.0 <= v <= 1.0, "a float in [0, 1]"),
+    "algo.mixing_embed_dim": (lambda v: v >= 1, "an integer >= 1"),
+    "replay.capacity": (lambda v: v >= 1, "an integer >= 1"),
+    "replay.batch_size": (lambda v: v >= 1, "an integer >= 1"),
+    "replay.alpha": (lambda v: v >= 0.0, "a float >= 0"),
+    "replay.beta_start": (lambda v: 0.0 <= v <= 1.0, "a float in [0, 1]"),
+    "replay.beta_end": (lambda v: 0.0 <= v <= 1.0, "a float in [0, 1]"),
+    "replay.warmup_frames": (lambda v: v >= 0, "an integer >= 0"),
+    "optim.lr": (lambda v: v > 0.0, "a float > 0"),
+    "optim.grad_clip": (lambda v: v >= 0.0, "a float >= 0 (0 disables clipping)"),
+    "optim.lr_end_factor": (lambda v: 0.0 < v <= 1.0, "a float in (0, 1]"),
+    "optim.updates_per_batch": (lambda v: v >= 1, "an integer >= 1"),
+    "exploration.eps_start": (lambda v: 0.0 <= v <= 1.0, "a float in [0, 1]"),
+    "exploration.eps_end": (lambda v: 0.0 <= v <= 1.0, "a float in [0, 1]"),
+    "exploration.anneal_frames": (lambda v: v >= 1, "an integer >= 1"),
+    "eval.interval_frames": (lambda v: v >= 0, "an integer >= 0"),
+    "eval.num_envs": (lambda v: v >= 1, "an integer >= 1"),
+    "eval.steps": (lambda v: v >= 1, "an integer >= 1"),
+    "logging.interval_frames": (lambda v: v >= 1, "an integer >= 1"),
+    "logging.backends": (
+        lambda v: set(v) <= {"csv", "wandb", "tensorboard"},
+        "a list drawn from csv, wandb, tensorboard",
+    ),
+    "checkpoint.interval_frames": (lambda v: v >= 0, "an integer >= 0"),
+    "total_frames": (lambda v: v >= 1, "an integer >= 1"),
+    "time_budget_s": (lambda v: v >= 0.0, "a float >= 0 (0: no limit)"),
+    "frames_per_batch": (lambda v: v >= 1, "an integer >= 1"),
+    "threads": (lambda v: v >= 1, "an integer >= 1"),
+}
+
+
+def _get(cfg: TrainConfig, key: str) -> Any:
+    obj: Any = cfg
+    for part in key.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _check_ranges(cfg: TrainConfig) -> None:
+    for key, (ok, allowed) in _RANGES.items():
+        value = _get(cfg, key)
+        if not ok(value):
+            raise ConfigError(f"{key}={value!r} is not allowed: expected {allowed}")
+    if cfg.replay.batch_size > cfg.replay.capacity:
+        raise ConfigError(
+            f"replay.batch_size={cfg.replay.batch_size} is larger than "
+            f"replay.capacity={cfg.replay.capacity}: expected batch_size <= capacity"
+        )
+    if cfg.frames_per_batch % cfg.env.num_envs:
+        raise ConfigError(
+            f"frames_per_batch={cfg.frames_per_batch} is not a multiple of "
+            f"env.num_envs={cfg.env.num_envs}: expected a multiple"
+        )
+    if cfg.model.core == "lstm" and cfg.env.history < 1:
+        raise ConfigError(
+            f"model.core='lstm' needs env.history >= 1 (got {cfg.env.history}): "
+            "the recurrent core reads a window of recent observations"
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+def _coerce(key: str, value: Any, hint: Any) -> Any:
+    """Check ``value`` against the annotation ``hint`` (after YAML parsing); return it typed."""
+    origin = typing.get_origin(hint)
+    if origin is Literal:
+        choices = typing.get_args(hint)
+        if value not in choices:
+            raise ConfigError(f"{key}={value!r} is not allowed: expected one of {list(choices)}")
+        return value
+    if origin is tuple:
+        (item,) = {a for a in typing.get_args(hint) if a is not Ellipsis}
+        if isinstance(value, (str, int, float)) and not isinstance(value, bool):
+            value = [value]
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key}={value!r} has the wrong type: expected a list of {item}")
+        return tuple(_coerce(key, v, item) for v in value)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}={value!r} has the wrong type: expected true or false")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}={value!r} has the wrong type: expected an integer")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}={value!r} has the wrong type: expected a number")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, (str, int, float)) or isinstance(value, bool):
+            raise ConfigError(f"{key}={value!r} has the wrong type: expected a string")
+        return str(value)
+    raise ConfigError(f"{key}: unsupported annotation {hint}")  # pragma: no cover
+
+
+def _hints(obj: Any) -> dict[str, Any]:
+    return typing.get_type_hints(type(obj))
+
+
+def _is_section(hint: Any) -> bool:
+    return isinstance(hint, type) and dataclasses.is_dataclass(hint)
+
+
+def _apply(cfg: TrainConfig, key: str, value: Any) -> None:
+    parts = key.split(".")
+    obj: Any = cfg
+    for i, part in enumerate(parts):
+        hints = _hints(obj)
+        if part not in hints:
+            where = ".".join(parts[:i]) or "the top level"
+            raise ConfigError(
+                f"unknown config key {key!r}: {part!r} is not in {where} "
+                f"(expected one of {sorted(hints)})"
+            )
+        hint = hints[part]
+        last = i == len(parts) - 1
+        if _is_section(hint):
+            if last:
+                if isinstance(value, dict):
+                    for k, v in value.items():
+                        _apply(cfg, f"{key}.{k}", v)
+                    return
+                if "name" in _hints(getattr(obj, part)):  # `algo=qmix` sets algo.name
+                    _apply(cfg, f"{key}.name", value)
+                    return
+                raise ConfigError(f"{key}={value!r}: expected a mapping of {key}.* keys")
+            obj = getattr(obj, part)
+            continue
+        if not last:
+            raise ConfigError(f"unknown config key {key!r}: {part!r} has no sub-keys")
+        setattr(obj, part, _coerce(key, value, hint))
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return yaml.safe_load(text) if text != "" else ""
+    except yaml.YAMLError:
+        return text
+
+
+def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ()) -> TrainConfig:
+    """Build a config from nested ``data`` (e.g. a YAML file) and ``key=value`` overrides."""
+    cfg = TrainConfig()
+    if not isinstance(data, dict):
+        raise ConfigError(f"a config must be a mapping of keys, got {type(data).__name__}")
+    for key, value in data.items():
+        _apply(cfg, str(key), value)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} is not of the form key=value")
+        key, text = item.split("=", 1)
+        _apply(cfg, key.strip(), _parse_value(text.strip()))
+    _check_ranges(cfg)
+    return cfg
+
+
+def load_config(
+    path: str | Path | None = None, overrides: typing.Sequence[str] = ()
+) -> TrainConfig:
+    """Load a YAML config (``safe_load``, never code) and apply ``key=value`` overrides."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"config file {str(path)!r} does not exist")
+        data = yaml.safe_load(path.read_text()) or {}
+    return config_from_dict(data, overrides)
+
+
+def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
+    """Plain nested dict (tuples as lists), the inverse of :func:`config_from_dict`."""
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, tuple):
+            return list(v)
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        return v
+
+    return plain(dataclasses.asdict(cfg))
+
+
+def save_config(cfg: TrainConfig, path: str | Path) -> None:
+    """Write the resolved config as YAML."""
+    Path(path).write_text(yaml.safe_dump(config_to_dict(cfg), sort_keys=False))

@@ -1,0 +1,103 @@
+"""The paper's metrics, from the per-robot epoch records under ``("agents", "info", ...)``.
+
+An epoch is one robot trajectory: it ends on success, collision or timeout. The training
+curves are the success rate over each robot's last ``window`` epochs (100 in the paper),
+averaged over robots; an evaluation reports success %, mean epoch reward, mean epoch length
+(steps) and collision %, over all epochs that ended during it.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+
+__all__ = ["EpochTracker", "epoch_records", "summarize_epochs"]
+
+_OUTCOMES = ("success", "collision", "timeout")
+
+
+def epoch_records(data: TensorDictBase, group: str = "agents") -> dict[str, torch.Tensor]:
+    """Flatten the epochs that ended in ``data`` (any batch shape ``[*B, N]``).
+
+    Returns:
+        dict of 1-D tensors of equal length (one entry per ended epoch): ``robot`` (index),
+        ``success``, ``collision``, ``timeout`` (bool), ``epoch_return``, ``epoch_length``.
+    """
+    info = data.get(("next", group, "info"), None)
+    if info is None:
+        info = data.get((group, "info"))
+    flags = {k: info[k].squeeze(-1) for k in _OUTCOMES}  # [*B, N]
+    ended = flags["success"] | flags["collision"] | flags["timeout"]
+    n = ended.shape[-1]
+    robot = torch.arange(n, device=ended.device).expand_as(ended)
+    # order: time-major within each env, so a robot's epochs stay in time order per env
+    out = {"robot": robot[ended]}
+    for k in _OUTCOMES:
+        out[k] = flags[k][ended]
+    for k in ("epoch_return", "epoch_length"):
+        out[k] = info[k].squeeze(-1)[ended].float()
+    return out
+
+
+def summarize_epochs(records: dict[str, torch.Tensor]) -> dict[str, float]:
+    """Success %, collision %, timeout %, mean reward and steps over the given epochs."""
+    count = int(records["success"].numel())
+    if count == 0:
+        nan = float("nan")
+        return {"epochs": 0, "success": nan, "collision": nan, "timeout": nan, "reward": nan,
+                "steps": nan}  # fmt: skip
+    return {
+        "epochs": count,
+        "success": 100.0 * records["success"].float().mean().item(),
+        "collision": 100.0 * records["collision"].float().mean().item(),
+        "timeout": 100.0 * records["timeout"].float().mean().item(),
+        "reward": records["epoch_return"].mean().item(),
+        "steps": records["epoch_length"].mean().item(),
+    }
+
+
+class EpochTracker:
+    """Rolling window of each robot's last ``window`` epochs during training.
+
+    Example:
+        >>> tracker = EpochTracker(n_robots=2, window=3)
+        >>> tracker.add({"robot": torch.tensor([0, 0, 1]), "success": torch.tensor([1, 0, 1]).bool(),
+        ...              "collision": torch.tensor([0, 1, 0]).bool(),
+        ...              "timeout": torch.zeros(3, dtype=torch.bool),
+        ...              "epoch_return": torch.tensor([29.0, -1.0, 28.0]),
+        ...              "epoch_length": torch.tensor([200.0, 50.0, 180.0])})
+        >>> round(tracker.summary()["success"], 1)  # robot 0: 50 %, robot 1: 100 %
+        75.0
+    """
+
+    def __init__(self, n_robots: int, window: int = 100) -> None:
+        self.n_robots, self.window = n_robots, window
+        self.total_epochs = 0
+        keys = ("success", "collision", "epoch_return", "epoch_length")
+        self._hist: dict[str, list[torch.Tensor]] = {
+            k: [torch.zeros(0) for _ in range(n_robots)] for k in keys
+        }
+
+    def add(self, records: dict[str, torch.Tensor]) -> None:
+        robot = records["robot"].cpu()
+        self.total_epochs += int(robot.numel())
+        for k, hist in self._hist.items():
+            values = records[k].float().cpu()
+            for i in range(self.n_robots):
+                hist[i] = torch.cat([hist[i], values[robot == i]])[-self.window :]
+
+    def summary(self) -> dict[str, float]:
+        """Means over each robot's window, then over robots (robots with no epoch are skipped)."""
+        out: dict[str, float] = {"epochs": float(self.total_epochs)}
+        for k, hist in self._hist.items():
+            per_robot = [h.mean().item() for h in hist if h.numel()]
+            value = sum(per_robot) / len(per_robot) if per_robot else float("nan")
+            out[k] = 100.0 * value if k in ("success", "collision") else value
+        return out
+
+    def state_dict(self) -> dict:
+        return {"total_epochs": self.total_epochs, "hist": self._hist}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.total_epochs = int(state["total_epochs"])
+        self._hist = {k: [t.clone() for t in v] for k, v in state["hist"].items()}
