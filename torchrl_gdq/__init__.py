@@ -1,1 +1,30 @@
-"""GDQ."""
+"""torchrl_gdq: multi-agent Global Dueling Q-learning (GDQ) as a TorchRL extension."""
+
+__version__ = "0.1.0"
+
+from torchrl_gdq.modules import (  # noqa: E402
+    BranchEGreedyModule,
+    BranchGreedyModule,
+    DuelingQModule,
+    GlobalValueMixer,
+    MatmulLSTM,
+    MultiAgentDuelingNet,
+)
+from torchrl_gdq.objectives import (  # noqa: E402
+    BranchingDQNLoss,
+    BranchingMixerDQNLoss,
+    GDQLoss,
+)
+
+__all__ = [
+    "BranchEGreedyModule",
+    "BranchGreedyModule",
+    "BranchingDQNLoss",
+    "BranchingMixerDQNLoss",
+    "DuelingQModule",
+    "GDQLoss",
+    "GlobalValueMixer",
+    "MatmulLSTM",
+    "MultiAgentDuelingNet",
+    "__version__",
+]

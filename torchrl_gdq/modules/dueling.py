@@ -1,0 +1,275 @@
+"""Multi-agent, action-branching dueling Q-networks (MLP or recurrent core)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.data.utils import DEVICE_TYPING
+from torchrl.modules.models.multiagent import MultiAgentNetBase
+
+from torchrl_gdq.modules.lstm import MatmulLSTM
+
+
+class _GroupedLinear(nn.Module):
+    """``G`` independent linear maps, batched: ``[*, G, in]`` (or one shared ``[*, in]``) -> ``[*, G, out]``."""
+
+    def __init__(
+        self,
+        groups: int,
+        in_features: int,
+        out_features: int,
+        *,
+        shared_input: bool,
+        device: DEVICE_TYPING | None = None,
+    ):
+        super().__init__()
+        self.shared_input = shared_input
+        self.weight = nn.Parameter(torch.empty(groups, in_features, out_features, device=device))
+        self.bias = nn.Parameter(torch.empty(groups, out_features, device=device))
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Uniform in ``[-1/sqrt(in), 1/sqrt(in)]``, as ``nn.Linear``."""
+        bound = 1.0 / math.sqrt(self.weight.shape[1])
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def extra_repr(self) -> str:
+        groups, n_in, n_out = self.weight.shape
+        return f"groups={groups}, in_features={n_in}, out_features={n_out}, shared_input={self.shared_input}"
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        equation = "...i,gio->...go" if self.shared_input else "...gi,gio->...go"
+        return torch.einsum(equation, x, self.weight) + self.bias
+
+
+def _mlp(
+    in_features: int, num_cells: Sequence[int], activation_class: type[nn.Module], device
+) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for cells in num_cells:
+        layers += [nn.Linear(in_features, cells, device=device), activation_class()]
+        in_features = cells
+    return nn.Sequential(*layers)
+
+
+class _DuelingAgentNet(nn.Module):
+    """One agent: core -> (value stream, D advantage streams), flattened to ``[*, 1 + D*K]``."""
+
+    def __init__(
+        self,
+        n_inputs: int,
+        action_branches: int,
+        action_choices: int,
+        *,
+        num_cells: Sequence[int],
+        activation_class: type[nn.Module],
+        lstm_hidden_size: int | None,
+        head_cells: Sequence[int],
+        head_activation_class: type[nn.Module],
+        device: DEVICE_TYPING | None,
+    ):
+        super().__init__()
+        self.body = _mlp(n_inputs, num_cells, activation_class, device)
+        width = num_cells[-1] if num_cells else n_inputs
+        self.lstm = None
+        if lstm_hidden_size is not None:
+            self.lstm = MatmulLSTM(width, lstm_hidden_size, device=device)
+            width = lstm_hidden_size
+        # Per-stream hidden layers: stream 0 is the value, streams 1..D the advantages.
+        streams: list[nn.Module] = []
+        shared = True
+        for cells in head_cells:
+            streams += [
+                _GroupedLinear(
+                    1 + action_branches, width, cells, shared_input=shared, device=device
+                ),
+                head_activation_class(),
+            ]
+            width, shared = cells, False
+        self.streams = nn.Sequential(*streams)
+        self.value = nn.Linear(width, 1, device=device)
+        self.advantage = _GroupedLinear(
+            action_branches, width, action_choices, shared_input=shared, device=device
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.body(x)
+        if self.lstm is not None:
+            h = self.lstm(h)[1][0]  # hidden state after the last (newest) step
+        if len(self.streams):
+            z = self.streams(h)
+            value, advantage = self.value(z[..., 0, :]), self.advantage(z[..., 1:, :])
+        else:
+            value, advantage = self.value(h), self.advantage(h)
+        return torch.cat([value, advantage.flatten(-2)], dim=-1)
+
+
+class MultiAgentDuelingNet(MultiAgentNetBase):
+    """Multi-agent, action-branching dueling Q-network, vmapped over agents like ``MultiAgentMLP``.
+
+    Each agent ``i`` has a core (an MLP, optionally followed by an LSTM read at the newest
+    step) and ``1 + D`` streams: a state value ``V_i`` and ``D`` advantage branches of ``K``
+    choices each, combined as ``Q_i^d = V_i + A_i^d - mean_a A_i^d`` (Wang et al., 2016;
+    Tavakoli et al., 2018). Agents have independent parameters unless ``share_params=True``.
+
+    Args:
+        n_agent_inputs: observation features per agent ``F``.
+        n_agents: number of agents ``N``.
+        action_branches: action branches ``D`` (2 for navigation, 1 for particle tasks).
+        action_choices: choices per branch ``K``.
+
+    Keyword Args:
+        share_params: one set of weights for every agent. Defaults to ``False``.
+        num_cells: widths of the core's hidden layers. Defaults to ``(64, 64)``.
+        activation_class: the core's activation. Defaults to ``nn.Tanh``.
+        lstm_hidden_size: if given, an LSTM of that size follows the core and the input is a
+            window of observations ``[*B, N, W, F]`` (oldest first). Defaults to ``None``.
+        head_cells: hidden widths of each stream (its own weights per stream). Defaults to ``()``.
+        head_activation_class: the streams' activation. Defaults to ``nn.ReLU``.
+        device: where the parameters live.
+
+    The particle tasks' net is the default (2x64 tanh); the paper's recurrent net is
+    ``num_cells=(128,), activation_class=nn.ReLU, lstm_hidden_size=64, head_cells=(64,)``.
+
+    Shapes:
+        ``forward(observation)`` takes ``[*B, N, F]`` (or ``[*B, N, W, F]`` with an LSTM) and
+        returns ``(state_value [*B, N, 1], advantage [*B, N, D, K], action_value [*B, N, D, K])``.
+
+    Examples:
+        >>> net = MultiAgentDuelingNet(35, n_agents=3, action_branches=2, action_choices=5)
+        >>> v, a, q = net(torch.randn(8, 3, 35))
+        >>> v.shape, a.shape, q.shape
+        (torch.Size([8, 3, 1]), torch.Size([8, 3, 2, 5]), torch.Size([8, 3, 2, 5]))
+        >>> bool(torch.allclose(q.mean(-1, keepdim=True), v.unsqueeze(-1), atol=1e-6))
+        True
+        >>> rnn = MultiAgentDuelingNet(35, 3, 2, 5, num_cells=(128,), activation_class=nn.ReLU,
+        ...                            lstm_hidden_size=64, head_cells=(64,))
+        >>> rnn(torch.randn(8, 3, 4, 35))[1].shape
+        torch.Size([8, 3, 2, 5])
+    """
+
+    def __init__(
+        self,
+        n_agent_inputs: int,
+        n_agents: int,
+        action_branches: int,
+        action_choices: int,
+        *,
+        share_params: bool = False,
+        num_cells: Sequence[int] = (64, 64),
+        activation_class: type[nn.Module] = nn.Tanh,
+        lstm_hidden_size: int | None = None,
+        head_cells: Sequence[int] = (),
+        head_activation_class: type[nn.Module] = nn.ReLU,
+        device: DEVICE_TYPING | None = None,
+    ):
+        for name, value in (
+            ("n_agent_inputs", n_agent_inputs),
+            ("n_agents", n_agents),
+            ("action_branches", action_branches),
+            ("action_choices", action_choices),
+            ("lstm_hidden_size", 1 if lstm_hidden_size is None else lstm_hidden_size),
+            *((f"num_cells[{i}]", c) for i, c in enumerate(num_cells)),
+            *((f"head_cells[{i}]", c) for i, c in enumerate(head_cells)),
+        ):
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}.")
+        self.n_agent_inputs = n_agent_inputs
+        self.action_branches = action_branches
+        self.action_choices = action_choices
+        self.lstm_hidden_size = lstm_hidden_size
+        self._net_kwargs = dict(
+            num_cells=tuple(num_cells),
+            activation_class=activation_class,
+            lstm_hidden_size=lstm_hidden_size,
+            head_cells=tuple(head_cells),
+            head_activation_class=head_activation_class,
+        )
+        super().__init__(
+            n_agents=n_agents,
+            centralized=False,
+            share_params=share_params,
+            agent_dim=-3 if self.recurrent else -2,
+            device=device,
+        )
+
+    @property
+    def recurrent(self) -> bool:
+        """Whether the core has an LSTM (and the input is an observation window)."""
+        return self.lstm_hidden_size is not None
+
+    def _build_single_net(self, *, device, **kwargs) -> nn.Module:
+        return _DuelingAgentNet(
+            self.n_agent_inputs,
+            self.action_branches,
+            self.action_choices,
+            device=device,
+            **self._net_kwargs,
+        )
+
+    def _pre_forward_check(self, inputs: torch.Tensor) -> torch.Tensor:
+        expected = "[*B, N, W, F]" if self.recurrent else "[*B, N, F]"
+        agent_dim = -3 if self.recurrent else -2
+        if (
+            inputs.ndim < -agent_dim
+            or inputs.shape[agent_dim] != self.n_agents
+            or inputs.shape[-1] != self.n_agent_inputs
+        ):
+            raise ValueError(
+                f"{type(self).__name__} expected an observation of shape {expected} with "
+                f"N={self.n_agents}, F={self.n_agent_inputs}, got {tuple(inputs.shape)}."
+            )
+        return inputs
+
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        out = super().forward(observation)
+        value, advantage = out.split([1, out.shape[-1] - 1], dim=-1)
+        advantage = advantage.unflatten(-1, (self.action_branches, self.action_choices))
+        action_value = value.unsqueeze(-1) + advantage - advantage.mean(-1, keepdim=True)
+        return value, advantage, action_value
+
+
+class DuelingQModule(TensorDictModule):
+    """:class:`MultiAgentDuelingNet` as a TensorDict module with the keys of ``docs/keys.md``.
+
+    Reads ``(group, "observation")`` (``(group, "observation_history")`` for a recurrent net)
+    and writes ``(group, "state_value")`` ``[*B, N, 1]``, ``(group, "advantage")`` and
+    ``(group, "action_value")`` ``[*B, N, D, K]``. Use it as the first module of a
+    ``TensorDictSequential`` policy and as the ``agent_network`` of the losses.
+
+    Args:
+        net: the network.
+
+    Keyword Args:
+        group: the agent group's name. Defaults to ``"agents"``.
+        observation_key: overrides the input key.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> qnet = DuelingQModule(MultiAgentDuelingNet(4, n_agents=2, action_branches=1, action_choices=3))
+        >>> td = qnet(TensorDict({("agents", "observation"): torch.randn(5, 2, 4)}, [5]))
+        >>> td["agents", "action_value"].shape
+        torch.Size([5, 2, 1, 3])
+    """
+
+    def __init__(
+        self,
+        net: MultiAgentDuelingNet,
+        *,
+        group: str = "agents",
+        observation_key: NestedKey | None = None,
+    ):
+        if observation_key is None:
+            recurrent = getattr(net, "recurrent", False)
+            observation_key = (group, "observation_history" if recurrent else "observation")
+        super().__init__(
+            net,
+            in_keys=[observation_key],
+            out_keys=[(group, "state_value"), (group, "advantage"), (group, "action_value")],
+        )

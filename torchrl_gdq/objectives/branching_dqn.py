@@ -1,0 +1,93 @@
+"""Independent branching dueling double DQN per agent (IQL)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+
+from torchrl_gdq.objectives.common import BranchingQLossBase, chosen_action_value
+
+
+class BranchingDQNLoss(BranchingQLossBase):
+    """IQL baseline: every agent learns its own branching dueling double DQN.
+
+    ``y_i = G_i + gamma^n (1 - term_i) mean_d Q'_i^d(s', a*_d)`` with ``a*_d`` the online
+    per-branch argmax and ``Q'`` the target net (``agent_target=True``) or the online net,
+    detached (the mean-over-branches target of Tavakoli et al., 2018). The loss is the mean
+    over batch (PER-weighted), agents and branches of ``loss_function(y_i, Q_i^d(s, a_d))``:
+    the same target as :class:`~torchrl_gdq.objectives.GDQLoss` with
+    ``global_value_weight=0``. Priorities as GDQ's.
+
+    Args:
+        agent_network: the agents' :class:`~torchrl_gdq.modules.DuelingQModule`.
+
+    Keyword Args:
+        gamma, agent_target, loss_function, priority_reduction, group,
+        use_prioritized_weights: as :class:`~torchrl_gdq.objectives.GDQLoss`.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_gdq.modules import DuelingQModule, MultiAgentDuelingNet
+        >>> B, N, D, K, F = 4, 2, 2, 3, 5
+        >>> loss = BranchingDQNLoss(DuelingQModule(MultiAgentDuelingNet(F, N, D, K)), gamma=0.9)
+        >>> data = TensorDict({
+        ...     ("agents", "observation"): torch.randn(B, N, F),
+        ...     ("agents", "action"): torch.randint(K, (B, N, D)),
+        ...     ("next", "agents", "observation"): torch.randn(B, N, F),
+        ...     ("next", "agents", "reward"): torch.randn(B, N, 1),
+        ...     ("next", "agents", "terminated"): torch.zeros(B, N, 1, dtype=torch.bool),
+        ... }, [B])
+        >>> loss(data)["loss"].backward()
+        >>> data["td_error"].shape
+        torch.Size([4, 1])
+    """
+
+    out_keys = [
+        "loss",
+        "agent_value_mean",
+        "agent_value_std",
+        "agent_target_mean",
+        "agent_td_abs_mean",
+        "terminal_fraction",
+    ]
+
+    def __init__(
+        self,
+        agent_network: TensorDictModule,
+        *,
+        gamma: float = 0.99,
+        agent_target: bool = True,
+        loss_function: str = "l2",
+        priority_reduction: Literal["mean", "max"] = "mean",
+        group: str = "agents",
+        use_prioritized_weights: bool | Literal["auto"] = "auto",
+    ):
+        super().__init__(
+            agent_network,
+            gamma=gamma,
+            agent_target=agent_target,
+            loss_function=loss_function,
+            priority_reduction=priority_reduction,
+            group=group,
+            use_prioritized_weights=use_prioritized_weights,
+        )
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Loss and diagnostics (a TensorDict with no batch size); writes ``"td_error"``."""
+        tr = self._transition(tensordict)
+        value, _, action_value = self._agent_outputs(
+            tensordict, self.agent_network_params, tr.action
+        )
+        chosen = chosen_action_value(action_value, tr.action)  # [*B, N, D]
+        nxt = self._next_values(tensordict, tr.action)
+        target = self._agent_target(tr, nxt.state_value + nxt.advantage)  # [*B, N, 1]
+        td_error = (target - chosen).detach()
+        self._write_priority(tensordict, td_error.abs())
+        return TensorDict(
+            loss=self._distance(chosen, target, tr.weight),
+            **self._agent_diagnostics(tr, value),
+            agent_target_mean=target.mean(),
+            agent_td_abs_mean=td_error.abs().mean(),
+        )

@@ -1,0 +1,214 @@
+"""Global Dueling Q-learning (GDQ) loss."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+
+from torchrl_gdq.objectives.common import (
+    TEAM_REWARDS,
+    BranchingQLossBase,
+    _check_choice,
+    _require,
+    chosen_action_value,
+    run_module,
+    team_reduce,
+)
+
+GLOBAL_TERMINATIONS = ("survival", "all", "none")
+
+
+class GDQLoss(BranchingQLossBase):
+    """The GDQ loss: per-agent branching dueling DDQN bootstrapped on a learned joint state value.
+
+    For agent ``i`` and branch ``d`` (``DESIGN.md`` section 4; paper section III):
+
+    - agent target ``y_i = G_i + gamma^n (1 - term_i) (V_part_i + mean_d Ã_i^d(s', a*_d))``
+      with ``V_part_i = w V_G' + (1 - w) V_i(s')``, ``V_G' = f_c'([V_1(s') .. V_N(s')])``
+      (the estimator's *target* parameters), ``Ã`` the centred advantage and ``a*_d`` the
+      online per-branch argmax; ``loss_agents`` = mean over batch (PER-weighted), agents and
+      branches of ``loss_function(y_i, Q_i^d(s, a_d))``;
+    - estimator target ``y_c = R + gamma^n M f_c'(v')`` for ``V_G(v)``, ``v = [V_i(s)]``
+      detached, ``R`` the mean (or sum) of the ``G_i`` and ``M`` the termination mask;
+      ``loss_global`` = mean (PER-weighted) of ``loss_function(y_c, V_G(v))``.
+
+    ``loss_agents`` sends no gradient into the estimator and ``loss_global`` none into the
+    agents, so their sum can be minimised with one optimiser. The priority
+    ``mean_{i,d} |y_i - Q_i^d(s, a_d)|`` (or the max) is written to ``"td_error"`` ``[*B, 1]``.
+
+    Args:
+        agent_network: the agents' :class:`~torchrl_gdq.modules.DuelingQModule` (or any
+            TensorDictModule writing the ``state_value``/``advantage``/``action_value`` keys).
+        global_value_network: the estimator ``f_c``, a TensorDictModule reading
+            ``(group, "state_value")`` and writing ``"state_value"``
+            ``[*B, 1]``, e.g. around :class:`~torchrl_gdq.modules.GlobalValueMixer`.
+
+    Keyword Args:
+        gamma: discount. Defaults to ``0.99``.
+        agent_target: a target copy of the agent network evaluates ``Ã(s', a*)`` (double Q).
+            ``False`` is the paper's simplification: everything from the online net,
+            detached. Defaults to ``True``.
+        next_value_from: ``"target"`` or ``"online"``: the agent network whose ``V_i(s')``
+            feeds ``f_c'`` and ``V_part``. Defaults to ``"target"`` when ``agent_target``.
+        global_value_weight: ``w`` in ``V_part``; ``1.0`` is the paper. Defaults to ``1.0``.
+        team_reward: ``"mean"`` or ``"sum"`` of the ``G_i`` for ``R``. Defaults to ``"mean"``.
+        global_termination: ``M`` in the estimator target: ``"survival"`` =
+            ``mean_i (1 - term_i)``, ``"all"`` = 0 only when every agent terminated,
+            ``"none"`` = 1 (ablation). Defaults to ``"survival"``.
+        loss_function: ``"l2"``, ``"smooth_l1"`` (or ``"l1"``). Defaults to ``"l2"``.
+        priority_reduction: ``"mean"`` or ``"max"`` of ``|td|`` over agents and branches.
+        group: the agent group's name. Defaults to ``"agents"``.
+        use_prioritized_weights: weight by ``priority_weight`` when present (``"auto"``).
+
+    Examples:
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl_gdq.modules import DuelingQModule, GlobalValueMixer, MultiAgentDuelingNet
+        >>> B, N, D, K, F = 4, 3, 2, 5, 6
+        >>> qnet = DuelingQModule(MultiAgentDuelingNet(F, N, D, K))
+        >>> mixer = TensorDictModule(GlobalValueMixer(N), in_keys=[("agents", "state_value")],
+        ...                          out_keys=["state_value"])
+        >>> loss = GDQLoss(qnet, mixer, gamma=0.9)
+        >>> data = TensorDict({
+        ...     ("agents", "observation"): torch.randn(B, N, F),
+        ...     ("agents", "action"): torch.randint(K, (B, N, D)),
+        ...     ("next", "agents", "observation"): torch.randn(B, N, F),
+        ...     ("next", "agents", "reward"): torch.randn(B, N, 1),
+        ...     ("next", "agents", "terminated"): torch.zeros(B, N, 1, dtype=torch.bool),
+        ...     "steps_to_next_obs": torch.full((B, 1), 3),
+        ... }, [B])
+        >>> out = loss(data)
+        >>> (out["loss_agents"] + out["loss_global"]).backward()
+        >>> data["td_error"].shape
+        torch.Size([4, 1])
+    """
+
+    @dataclass
+    class _AcceptedKeys(BranchingQLossBase._AcceptedKeys):
+        """Adds ``global_state_value``: the estimator's output ``V_G`` ``[*B, 1]``."""
+
+        global_state_value: NestedKey = "state_value"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    out_keys = [
+        "loss_agents",
+        "loss_global",
+        "agent_value_mean",
+        "agent_value_std",
+        "global_value_mean",
+        "next_global_value_mean",
+        "agent_target_mean",
+        "agent_td_abs_mean",
+        "global_td_abs_mean",
+        "terminal_fraction",
+    ]
+
+    global_value_network: TensorDictModule
+    global_value_network_params: TensorDictParams
+    target_global_value_network_params: TensorDictParams
+
+    def __init__(
+        self,
+        agent_network: TensorDictModule,
+        global_value_network: TensorDictModule,
+        *,
+        gamma: float = 0.99,
+        agent_target: bool = True,
+        next_value_from: Literal["target", "online"] | None = None,
+        global_value_weight: float = 1.0,
+        team_reward: Literal["mean", "sum"] = "mean",
+        global_termination: Literal["survival", "all", "none"] = "survival",
+        loss_function: str = "l2",
+        priority_reduction: Literal["mean", "max"] = "mean",
+        group: str = "agents",
+        use_prioritized_weights: bool | Literal["auto"] = "auto",
+    ):
+        super().__init__(
+            agent_network,
+            gamma=gamma,
+            agent_target=agent_target,
+            loss_function=loss_function,
+            priority_reduction=priority_reduction,
+            group=group,
+            use_prioritized_weights=use_prioritized_weights,
+        )
+        if next_value_from is None:
+            next_value_from = "target" if agent_target else "online"
+        _check_choice("next_value_from", next_value_from, ("target", "online"))
+        if next_value_from == "target" and not agent_target:
+            raise ValueError("next_value_from='target' needs agent_target=True.")
+        _check_choice("team_reward", team_reward, TEAM_REWARDS)
+        _check_choice("global_termination", global_termination, GLOBAL_TERMINATIONS)
+        if not 0.0 <= float(global_value_weight) <= 1.0:
+            raise ValueError(f"global_value_weight must be in [0, 1], got {global_value_weight}.")
+        if not isinstance(global_value_network, TensorDictModule):
+            raise TypeError(
+                "global_value_network must be a TensorDictModule, e.g. TensorDictModule("
+                "GlobalValueMixer(n_agents), in_keys=[('agents', 'state_value')], "
+                f"out_keys=['state_value']), got {type(global_value_network).__name__}."
+            )
+        self.next_value_from = next_value_from
+        self.global_value_weight = float(global_value_weight)
+        self.team_reward = team_reward
+        self.global_termination = global_termination
+        self.convert_to_functional(
+            global_value_network, "global_value_network", create_target_params=True
+        )
+
+    def _global_value(self, agent_values: torch.Tensor, params: TensorDictParams) -> torch.Tensor:
+        """``f_c(v)`` under ``params``: ``[*B, N, 1]`` -> ``[*B, 1]``."""
+        batch = agent_values.shape[:-2]
+        td = TensorDict({self.tensor_keys.state_value: agent_values}, batch_size=batch)
+        td = run_module(self.global_value_network, params, td)
+        return _require(
+            type(self).__name__, td, self.tensor_keys.global_state_value, (*batch, 1), "[*B, 1]"
+        )
+
+    def _survival(self, nonterminal: torch.Tensor) -> torch.Tensor:
+        """The estimator's bootstrap mask ``M`` ``[*B, 1]``."""
+        if self.global_termination == "survival":
+            return nonterminal.mean(dim=-2)
+        if self.global_termination == "all":
+            return nonterminal.amax(dim=-2)
+        return torch.ones_like(nonterminal[..., 0, :])
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Losses and diagnostics (a TensorDict with no batch size); writes ``"td_error"``."""
+        tr = self._transition(tensordict)
+        value, _, action_value = self._agent_outputs(
+            tensordict, self.agent_network_params, tr.action
+        )
+        chosen = chosen_action_value(action_value, tr.action)  # [*B, N, D]
+        nxt = self._next_values(tensordict, tr.action)
+        with torch.no_grad():
+            next_value = (
+                nxt.state_value if self.next_value_from == "target" else nxt.state_value_online
+            )
+            next_global = self._global_value(next_value, self.target_global_value_network_params)
+            w = self.global_value_weight
+            value_part = w * next_global.unsqueeze(-2) + (1.0 - w) * next_value
+            agent_target = self._agent_target(tr, value_part + nxt.advantage)  # [*B, N, 1]
+            global_target = (
+                team_reduce(tr.reward, self.team_reward)
+                + tr.discount * self._survival(tr.nonterminal) * next_global
+            )
+        global_value = self._global_value(value.detach(), self.global_value_network_params)
+
+        agent_td = agent_target - chosen
+        global_td = (global_target - global_value).detach()
+        self._write_priority(tensordict, agent_td.abs())
+        return TensorDict(
+            loss_agents=self._distance(chosen, agent_target, tr.weight),
+            loss_global=self._distance(global_value, global_target, tr.weight),
+            **self._agent_diagnostics(tr, value),
+            global_value_mean=global_value.detach().mean(),
+            next_global_value_mean=next_global.mean(),
+            agent_target_mean=agent_target.mean(),
+            agent_td_abs_mean=agent_td.detach().abs().mean(),
+            global_td_abs_mean=global_td.abs().mean(),
+        )

@@ -1,0 +1,168 @@
+"""VDN / QMIX over branching dueling agents, with double-Q and per-agent terminal masking."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+
+from torchrl_gdq.objectives.common import (
+    TEAM_REWARDS,
+    BranchingQLossBase,
+    _check_choice,
+    _require,
+    chosen_action_value,
+    run_module,
+    team_reduce,
+)
+
+
+class BranchingMixerDQNLoss(BranchingQLossBase):
+    """VDN / QMIX baselines on branching dueling agents (torchrl's ``VDNMixer`` / ``QMixer``).
+
+    Each agent's utility is the mean over branches ``u_i(s, a) = mean_d Q_i^d(s, a_d)``
+    ``[*B, N, 1]``, mixed into ``Q_tot = mixer(u, state)`` ``[*B, 1]``. The target adds what
+    torchrl's ``QMixerLoss`` lacks:
+
+    ``y = R + gamma^n alive * mixer'((1 - term_i) u'_i(s'), state')``
+
+    with ``u'_i(s') = mean_d Q'_i^d(s', a*_d)``: double Q (``a*_d`` the online per-branch
+    argmax, ``Q'`` the target agent net when ``agent_target``), the *target* mixer, and
+    per-agent terminal masking: a terminated agent contributes a zero utility, and when every
+    agent terminated (``alive = max_i (1 - term_i) = 0``) nothing is bootstrapped, so that a
+    mixer with a state-dependent bias (QMIX) cannot bootstrap past the end of every robot.
+    ``R`` is the team reward, the sum of the ``G_i`` by default (as the VDN/QMIX papers).
+    The loss is the PER-weighted mean of ``loss_function(y, Q_tot)``; ``|y - Q_tot|`` is
+    written to ``"td_error"`` ``[*B, 1]``. The mixer's other inputs (QMIX's ``"state"``) are
+    read from the data, ``("next", ...)`` for the target.
+
+    Args:
+        agent_network: the agents' :class:`~torchrl_gdq.modules.DuelingQModule`.
+        mixer_network: a TensorDictModule reading ``(group, "chosen_action_value")`` (and e.g.
+            ``"state"``) and writing ``"chosen_action_value"`` ``[*B, 1]``, e.g. around
+            torchrl's ``VDNMixer`` or ``QMixer``.
+
+    Keyword Args:
+        team_reward: ``"sum"`` (default) or ``"mean"`` of the ``G_i``.
+        gamma, agent_target, loss_function, group, use_prioritized_weights: as
+            :class:`~torchrl_gdq.objectives.GDQLoss`.
+
+    Examples:
+        >>> from torchrl.modules.models.multiagent import VDNMixer
+        >>> from torchrl_gdq.modules import DuelingQModule, MultiAgentDuelingNet
+        >>> B, N, D, K, F = 4, 2, 2, 3, 5
+        >>> vdn = TensorDictModule(VDNMixer(N, device="cpu"), in_keys=[("agents", "chosen_action_value")],
+        ...                        out_keys=["chosen_action_value"])
+        >>> loss = BranchingMixerDQNLoss(DuelingQModule(MultiAgentDuelingNet(F, N, D, K)), vdn)
+        >>> data = TensorDict({
+        ...     ("agents", "observation"): torch.randn(B, N, F),
+        ...     ("agents", "action"): torch.randint(K, (B, N, D)),
+        ...     ("next", "agents", "observation"): torch.randn(B, N, F),
+        ...     ("next", "agents", "reward"): torch.randn(B, N, 1),
+        ...     ("next", "agents", "terminated"): torch.zeros(B, N, 1, dtype=torch.bool),
+        ... }, [B])
+        >>> loss(data)["loss"].backward()
+        >>> data["td_error"].shape
+        torch.Size([4, 1])
+    """
+
+    @dataclass
+    class _AcceptedKeys(BranchingQLossBase._AcceptedKeys):
+        """Adds the mixer's keys: ``local_value`` (its input ``u_i`` ``[*B, N, 1]``) and
+        ``global_value`` (its output ``[*B, 1]``)."""
+
+        local_value: NestedKey = ("agents", "chosen_action_value")
+        global_value: NestedKey = "chosen_action_value"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    out_keys = [
+        "loss",
+        "agent_value_mean",
+        "agent_value_std",
+        "global_value_mean",
+        "target_mean",
+        "td_abs_mean",
+        "terminal_fraction",
+    ]
+
+    mixer_network: TensorDictModule
+    mixer_network_params: TensorDictParams
+    target_mixer_network_params: TensorDictParams
+
+    def __init__(
+        self,
+        agent_network: TensorDictModule,
+        mixer_network: TensorDictModule,
+        *,
+        gamma: float = 0.99,
+        agent_target: bool = True,
+        team_reward: Literal["mean", "sum"] = "sum",
+        loss_function: str = "l2",
+        group: str = "agents",
+        use_prioritized_weights: bool | Literal["auto"] = "auto",
+    ):
+        super().__init__(
+            agent_network,
+            gamma=gamma,
+            agent_target=agent_target,
+            loss_function=loss_function,
+            group=group,
+            use_prioritized_weights=use_prioritized_weights,
+        )
+        _check_choice("team_reward", team_reward, TEAM_REWARDS)
+        if not isinstance(mixer_network, TensorDictModule):
+            raise TypeError(
+                "mixer_network must be a TensorDictModule around a torchrl Mixer, got "
+                f"{type(mixer_network).__name__}."
+            )
+        self.team_reward = team_reward
+        self.convert_to_functional(mixer_network, "mixer_network", create_target_params=True)
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        extra = [k for k in self.mixer_network.in_keys if k != self.tensor_keys.local_value]
+        return [*super().in_keys, *extra, *[("next", k) for k in extra]]
+
+    def _mix(
+        self, source: TensorDictBase, utility: torch.Tensor, params: TensorDictParams
+    ) -> torch.Tensor:
+        """``mixer(u, <other mixer inputs from source>)``: ``[*B, N, 1]`` -> ``[*B, 1]``."""
+        name, keys = type(self).__name__, self.tensor_keys
+        others = [k for k in self.mixer_network.in_keys if k != keys.local_value]
+        for key in others:
+            _require(name, source, key, None, "the mixer's input")
+        td = source.select(*others)
+        td.set(keys.local_value, utility)
+        td = run_module(self.mixer_network, params, td)
+        return _require(name, td, keys.global_value, (*source.batch_size, 1), "[*B, 1]")
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Loss and diagnostics (a TensorDict with no batch size); writes ``"td_error"``."""
+        tr = self._transition(tensordict)
+        value, _, action_value = self._agent_outputs(
+            tensordict, self.agent_network_params, tr.action
+        )
+        utility = chosen_action_value(action_value, tr.action).mean(dim=-1, keepdim=True)
+        q_tot = self._mix(tensordict, utility, self.mixer_network_params)  # [*B, 1]
+        nxt = self._next_values(tensordict, tr.action)
+        with torch.no_grad():
+            next_utility = tr.nonterminal * (nxt.state_value + nxt.advantage)  # [*B, N, 1]
+            next_tot = self._mix(
+                tensordict.get("next"), next_utility, self.target_mixer_network_params
+            )
+            alive = tr.nonterminal.amax(dim=-2)  # [*B, 1]
+            target = team_reduce(tr.reward, self.team_reward) + tr.discount * alive * next_tot
+        td_error = (target - q_tot).detach()
+        self._write_priority(tensordict, td_error.abs())
+        return TensorDict(
+            loss=self._distance(q_tot, target, tr.weight),
+            **self._agent_diagnostics(tr, value),
+            global_value_mean=q_tot.detach().mean(),
+            target_mean=target.mean(),
+            td_abs_mean=td_error.abs().mean(),
+        )
