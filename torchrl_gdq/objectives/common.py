@@ -15,7 +15,7 @@ from typing import Literal, NamedTuple
 import torch
 from tensordict import TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators, distance_loss
 
@@ -37,6 +37,7 @@ def _require(
     expected: str,
 ) -> torch.Tensor:
     """``tensordict[key]``, or an error naming ``key`` and the expected shape ``expected``."""
+    key = unravel_key(key)
     value = tensordict.get(key, None)
     if value is None:
         raise KeyError(f"{owner}: the input has no {key!r}; expected a tensor of shape {expected}.")

@@ -1,0 +1,105 @@
+"""Fixtures for the network/loss tests: stub networks whose outputs are known by hand."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.modules.models.multiagent import Mixer
+
+
+class StubDuelingNet(nn.Module):
+    """Reads V and A straight from the observation, scaled by parameters.
+
+    ``obs[..., 0]`` is V, ``obs[..., 1:]`` the advantages ``[D, K]``:
+    ``V = v_scale * obs[..., :1]``, ``A = a_scale * obs[..., 1:]`` (``a_scale`` ``[D, K]``),
+    ``Q = V + A - mean_a A``. With ``v_scale = 1, a_scale = 1`` the online outputs are the
+    observation itself; the tests set other values on the target copy.
+    """
+
+    def __init__(self, branches: int, choices: int):
+        super().__init__()
+        self.branches, self.choices = branches, choices
+        self.v_scale = nn.Parameter(torch.ones(1))
+        self.a_scale = nn.Parameter(torch.ones(branches, choices))
+
+    def forward(self, obs):
+        v = obs[..., :1] * self.v_scale
+        a = obs[..., 1:].unflatten(-1, (self.branches, self.choices)) * self.a_scale
+        return v, a, v.unsqueeze(-1) + a - a.mean(-1, keepdim=True)
+
+
+class LinearMixer(Mixer):
+    """``V_G = sum_i c_i v_i + b`` with ``c = coef``, ``b = bias`` (hand-settable)."""
+
+    def __init__(self, n_agents: int):
+        super().__init__(
+            n_agents=n_agents, needs_state=False, state_shape=torch.Size([]), device="cpu"
+        )
+        self.coef = nn.Parameter(torch.ones(n_agents))
+        self.bias = nn.Parameter(torch.zeros(1))
+
+    def mix(self, value, state):
+        return (value.squeeze(-1) * self.coef).sum(-1, keepdim=True) + self.bias
+
+
+def _stub_qnet(branches: int, choices: int, group: str = "agents") -> TensorDictModule:
+    return TensorDictModule(
+        StubDuelingNet(branches, choices),
+        in_keys=[(group, "observation")],
+        out_keys=[(group, "state_value"), (group, "advantage"), (group, "action_value")],
+    )
+
+
+def _linear_mixer(n_agents: int, in_key, out_key) -> TensorDictModule:
+    return TensorDictModule(LinearMixer(n_agents), in_keys=[in_key], out_keys=[out_key])
+
+
+def _batch(
+    B: int,
+    N: int,
+    D: int,
+    K: int,
+    *,
+    terminated=None,
+    steps=None,
+    weight=None,
+    obs_features: int | None = None,
+    group: str = "agents",
+    seed: int = 0,
+) -> TensorDict:
+    """A replay batch of n-step transitions in the docs/keys.md layout."""
+    g = torch.Generator().manual_seed(seed)
+    F = obs_features if obs_features is not None else 1 + D * K
+    if terminated is None:
+        terminated = torch.zeros(B, N, 1, dtype=torch.bool)
+    data = {
+        (group, "observation"): torch.randn(B, N, F, generator=g),
+        (group, "action"): torch.randint(K, (B, N, D), generator=g),
+        ("next", group, "observation"): torch.randn(B, N, F, generator=g),
+        ("next", group, "reward"): torch.randn(B, N, 1, generator=g),
+        ("next", group, "terminated"): terminated,
+        ("next", group, "done"): terminated.clone(),
+    }
+    if steps is not None:
+        data["steps_to_next_obs"] = steps
+    if weight is not None:
+        data["priority_weight"] = weight
+    return TensorDict(data, [B])
+
+
+@pytest.fixture
+def stub_qnet():
+    return _stub_qnet
+
+
+@pytest.fixture
+def linear_mixer():
+    return _linear_mixer
+
+
+@pytest.fixture
+def make_batch():
+    return _batch

@@ -1,0 +1,422 @@
+"""GDQLoss against numbers computed by hand from the equations (DESIGN.md sec. 4)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
+from torchrl.objectives import HardUpdate, SoftUpdate, ValueEstimators
+
+from torchrl_gdq import DuelingQModule, GDQLoss, GlobalValueMixer, MultiAgentDuelingNet
+
+pytestmark = pytest.mark.filterwarnings("ignore:No target network updater")
+
+B, N, K, GAMMA = 3, 2, 3, 0.9
+TARGET_A_SCALE = [[-1.0, 0.5, 2.0], [1.5, -0.5, 1.0]]  # flips some argmaxes: double Q matters
+EST_ONLINE = ([1.0, -0.5], 0.3)
+EST_TARGET = ([0.7, 0.2], -0.1)
+
+
+def _elementwise(x: float, loss_function: str) -> float:
+    if loss_function == "l2":
+        return x * x
+    return 0.5 * x * x if abs(x) < 1 else abs(x) - 0.5  # smooth_l1
+
+
+def _dueling(row: list[float], D: int, v_scale: float, a_scale) -> tuple[float, list[list[float]]]:
+    v = row[0] * v_scale
+    adv = [[row[1 + d * K + k] * a_scale[d][k] for k in range(K)] for d in range(D)]
+    return v, adv
+
+
+def _centred(adv_d: list[float], k: int) -> float:
+    return adv_d[k] - sum(adv_d) / len(adv_d)
+
+
+def reference(data: TensorDict, D: int, case: dict) -> dict:
+    """GDQ's losses and priorities, scalar by scalar, from the equations."""
+    obs = data["agents", "observation"].tolist()
+    nobs = data["next", "agents", "observation"].tolist()
+    act = data["agents", "action"].tolist()
+    G = data["next", "agents", "reward"].tolist()
+    term = data["next", "agents", "terminated"].tolist()
+    steps = data.get("steps_to_next_obs", None)
+    steps = [1] * B if steps is None else [s[0] for s in steps.tolist()]
+    weight = data.get("priority_weight", None)
+    weight = [1.0] * B if weight is None else weight.tolist()
+    online = (1.0, [[1.0] * K for _ in range(D)])
+    target = (2.0, TARGET_A_SCALE[:D]) if case["agent_target"] else online
+    w, lf = case["w"], case["loss_function"]
+
+    agent_losses, global_losses, priorities, targets = [], [], [], []
+    for b in range(B):
+        q, y, v_now, v_next = [], [], [], []
+        for i in range(N):
+            v, adv = _dueling(obs[b][i], D, *online)
+            q.append([v + _centred(adv[d], act[b][i][d]) for d in range(D)])
+            v_now.append(v)
+            vn_on, adv_on = _dueling(nobs[b][i], D, *online)
+            vn_t, adv_t = _dueling(nobs[b][i], D, *target)
+            best = [max(range(K), key=lambda k, d=d: adv_on[d][k]) for d in range(D)]
+            mean_adv = sum(_centred(adv_t[d], best[d]) for d in range(D)) / D
+            v_next.append((vn_t if case["next_value_from"] == "target" else vn_on, mean_adv))
+        vg_next = (
+            sum(c * vn for c, (vn, _) in zip(EST_TARGET[0], v_next, strict=True)) + EST_TARGET[1]
+        )
+        disc = GAMMA ** steps[b]
+        for i in range(N):
+            vn, mean_adv = v_next[i]
+            alive = 1.0 - float(term[b][i][0])
+            y.append(G[b][i][0] + disc * alive * (w * vg_next + (1 - w) * vn + mean_adv))
+        tds = [y[i] - q[i][d] for i in range(N) for d in range(D)]
+        agent_losses.append(sum(_elementwise(t, lf) for t in tds) / (N * D))
+        abs_tds = [abs(t) for t in tds]
+        priorities.append(
+            max(abs_tds) if case["priority"] == "max" else sum(abs_tds) / len(abs_tds)
+        )
+        targets += y
+        alive = [1.0 - float(term[b][i][0]) for i in range(N)]
+        mask = {"survival": sum(alive) / N, "all": max(alive), "none": 1.0}[case["termination"]]
+        R = sum(G[b][i][0] for i in range(N))
+        R = R / N if case["team"] == "mean" else R
+        vg = sum(c * v for c, v in zip(EST_ONLINE[0], v_now, strict=True)) + EST_ONLINE[1]
+        global_losses.append(_elementwise(R + disc * mask * vg_next - vg, lf))
+    wsum = sum(weight)
+    return {
+        "loss_agents": sum(wb * lb for wb, lb in zip(weight, agent_losses, strict=True)) / wsum,
+        "loss_global": sum(wb * lb for wb, lb in zip(weight, global_losses, strict=True)) / wsum,
+        "td_error": [[p] for p in priorities],
+        "agent_target_mean": sum(targets) / len(targets),
+    }
+
+
+def _gdq(stub_qnet, linear_mixer, D: int, case: dict) -> GDQLoss:
+    loss = GDQLoss(
+        stub_qnet(D, K),
+        linear_mixer(N, ("agents", "state_value"), "state_value"),
+        gamma=GAMMA,
+        agent_target=case["agent_target"],
+        next_value_from=case["next_value_from"],
+        global_value_weight=case["w"],
+        team_reward=case["team"],
+        global_termination=case["termination"],
+        loss_function=case["loss_function"],
+        priority_reduction=case["priority"],
+    )
+    est = loss.global_value_network_params["module"]
+    est["coef"].data.copy_(torch.tensor(EST_ONLINE[0]))
+    est["bias"].data.fill_(EST_ONLINE[1])
+    est_t = loss.target_global_value_network_params["module"]
+    est_t["coef"].data.copy_(torch.tensor(EST_TARGET[0]))
+    est_t["bias"].data.fill_(EST_TARGET[1])
+    if case["agent_target"]:
+        tgt = loss.target_agent_network_params["module"]
+        tgt["v_scale"].data.fill_(2.0)
+        tgt["a_scale"].data.copy_(torch.tensor(TARGET_A_SCALE[:D]))
+    return loss
+
+
+SOME_TERMINAL = torch.tensor([[[False], [True]], [[False], [False]], [[True], [False]]])
+ALL_TERMINAL = torch.tensor([[[True], [True]], [[False], [True]], [[False], [False]]])
+BASE = dict(
+    agent_target=True,
+    next_value_from=None,
+    w=1.0,
+    team="mean",
+    termination="survival",
+    loss_function="l2",
+    priority="mean",
+    terminated=None,
+    steps=None,
+    weight=None,
+)
+CASES = {
+    "D1-paper-defaults": dict(D=1),
+    "D2-paper-defaults": dict(D=2),
+    "D2-terminal-n3": dict(D=2, terminated=SOME_TERMINAL, steps=[[3], [1], [3]]),
+    "D2-no-agent-target-all": dict(
+        D=2, terminated=ALL_TERMINAL, steps=[[3], [3], [2]], agent_target=False, termination="all"
+    ),
+    "D1-no-agent-target-unmasked-sum": dict(
+        D=1,
+        terminated=SOME_TERMINAL,
+        steps=[[3], [3], [3]],
+        agent_target=False,
+        termination="none",
+        team="sum",
+    ),
+    "D2-half-online-V-huber-PER-max": dict(
+        D=2,
+        terminated=SOME_TERMINAL,
+        w=0.5,
+        next_value_from="online",
+        loss_function="smooth_l1",
+        weight=[0.2, 1.0, 0.5],
+        priority="max",
+    ),
+    "D2-half-target-V-PER": dict(
+        D=2, terminated=ALL_TERMINAL, steps=[[3], [1], [3]], w=0.5, weight=[1.0, 0.3, 0.6]
+    ),
+    "D1-all-n3": dict(D=1, terminated=ALL_TERMINAL, steps=[[3], [3], [3]], termination="all"),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_gdq_matches_hand_computation(name, stub_qnet, linear_mixer, make_batch):
+    case = {**BASE, **CASES[name]}
+    D = case.pop("D")
+    if case["next_value_from"] is None:
+        case["next_value_from"] = "target" if case["agent_target"] else "online"
+    steps = None if case["steps"] is None else torch.tensor(case["steps"])
+    weight = None if case["weight"] is None else torch.tensor(case["weight"])
+    data = make_batch(B, N, D, K, terminated=case["terminated"], steps=steps, weight=weight, seed=3)
+    loss = _gdq(stub_qnet, linear_mixer, D, case)
+    out = loss(data)
+    ref = reference(data, D, case)
+    for key in ("loss_agents", "loss_global", "agent_target_mean"):
+        assert out[key].item() == pytest.approx(ref[key], rel=1e-5, abs=1e-6), key
+    torch.testing.assert_close(data["td_error"], torch.tensor(ref["td_error"]))
+
+
+def test_double_q_target_differs_from_online(stub_qnet, linear_mixer, make_batch):
+    """The hand-set target copy must matter: otherwise the reference tests above prove little."""
+    data = make_batch(B, N, 2, K, seed=3)
+    case = {**BASE, "next_value_from": "target"}
+    with_target = _gdq(stub_qnet, linear_mixer, 2, case)(data.clone())["loss_agents"]
+    case = {**BASE, "agent_target": False, "next_value_from": "online"}
+    without = _gdq(stub_qnet, linear_mixer, 2, case)(data.clone())["loss_agents"]
+    assert not torch.isclose(with_target, without)
+
+
+def _real_loss(n_agents=3, D=2, F=6, **kwargs) -> GDQLoss:
+    torch.manual_seed(0)
+    qnet = DuelingQModule(MultiAgentDuelingNet(F, n_agents, D, K))
+    mixer = TensorDictModule(
+        GlobalValueMixer(n_agents), in_keys=[("agents", "state_value")], out_keys=["state_value"]
+    )
+    return GDQLoss(qnet, mixer, **{"gamma": GAMMA, **kwargs})
+
+
+def _grads(loss_value, params):
+    return torch.autograd.grad(loss_value, list(params), retain_graph=True, allow_unused=True)
+
+
+def test_agent_and_estimator_losses_do_not_cross(make_batch):
+    loss = _real_loss()
+    data = make_batch(8, 3, 2, K, obs_features=6, terminated=torch.rand(8, 3, 1) < 0.3)
+    out = loss(data)
+    agent_params = list(loss.agent_network_params.values(True, True))
+    est_params = list(loss.global_value_network_params.values(True, True))
+    assert all(g is None for g in _grads(out["loss_agents"], est_params))
+    assert all(g is None for g in _grads(out["loss_global"], agent_params))
+    assert any(
+        g is not None and g.abs().sum() > 0 for g in _grads(out["loss_agents"], agent_params)
+    )
+    assert any(g is not None and g.abs().sum() > 0 for g in _grads(out["loss_global"], est_params))
+
+
+@pytest.mark.parametrize("updater", ["hard", "soft"])
+def test_next_global_value_comes_from_target_estimator(updater, make_batch):
+    loss = _real_loss()
+    if updater == "hard":
+        update = HardUpdate(loss, value_network_update_interval=1)
+    else:
+        update = SoftUpdate(loss, tau=0.5)
+    data = make_batch(8, 3, 2, K, obs_features=6)
+    before = loss(data.clone())
+    with torch.no_grad():  # move the online estimator only
+        for p in loss.global_value_network_params.values(True, True):
+            p.add_(torch.randn_like(p))
+    after = loss(data.clone())
+    assert after["loss_agents"] == before["loss_agents"]
+    assert after["next_global_value_mean"] == before["next_global_value_mean"]
+    assert after["loss_global"] != before["loss_global"]
+    online = loss.global_value_network_params.clone()
+    old_target = loss.target_global_value_network_params.clone()
+    update.step()
+    moved = loss(data.clone())
+    assert moved["next_global_value_mean"] != before["next_global_value_mean"]
+    expected = (
+        online if updater == "hard" else online.apply(lambda o, t: 0.5 * o + 0.5 * t, old_target)
+    )
+    for key, value in loss.target_global_value_network_params.items(True, True):
+        torch.testing.assert_close(value.data, expected[key].data)
+
+
+def test_agent_target_network_is_used_and_updated(make_batch):
+    loss = _real_loss()
+    update = HardUpdate(loss, value_network_update_interval=1)
+    data = make_batch(8, 3, 2, K, obs_features=6)
+    before = loss(data.clone())["agent_target_mean"]
+    with torch.no_grad():
+        for p in loss.target_agent_network_params.values(True, True):
+            p.mul_(0.0)
+    zeroed = loss(data.clone())["agent_target_mean"]
+    assert zeroed != before
+    update.step()  # copies the online agents back into the target
+    torch.testing.assert_close(loss(data.clone())["agent_target_mean"], before)
+
+
+def test_no_agent_target_means_no_agent_target_params():
+    loss = _real_loss(agent_target=False)
+    names = [name for name, _ in loss.named_children()]
+    assert "target_agent_network_params" not in names
+    assert "target_global_value_network_params" in names
+    SoftUpdate(loss, tau=0.1).step()  # the estimator still has a target
+
+
+@pytest.mark.parametrize("batch", [(7,), (2, 5)])
+def test_td_error_one_priority_per_transition(batch, make_batch):
+    loss = _real_loss()
+    data = make_batch(10, 3, 2, K, obs_features=6)[: batch[0] * (batch[1] if len(batch) > 1 else 1)]
+    data = data.reshape(*batch)
+    out = loss(data)
+    assert data["td_error"].shape == (*batch, 1)
+    assert out.batch_size == torch.Size([])
+    assert set(loss.out_keys) == set(out.keys())
+    assert all(
+        v.shape == () and not v.requires_grad for k, v in out.items() if not k.startswith("loss")
+    )
+
+
+def test_prioritized_replay_buffer_roundtrip(stub_qnet, linear_mixer, make_batch):
+    torch.manual_seed(0)
+    size = 16
+    data = make_batch(size, N, 2, K, seed=1)
+    data["next", "agents", "reward"][: size // 2] += 100.0  # large td for the first half
+    rb = TensorDictPrioritizedReplayBuffer(
+        alpha=1.0,
+        beta=1.0,
+        storage=LazyTensorStorage(size),
+        batch_size=size,
+        priority_key="td_error",
+    )
+    rb.extend(data)
+    loss = _gdq(stub_qnet, linear_mixer, 2, {**BASE, "next_value_from": "target"})
+
+    def high_fraction(draws=40):
+        return (
+            sum((rb.sample()["index"] < size // 2).float().mean().item() for _ in range(draws))
+            / draws
+        )
+
+    before = high_fraction()
+    for _ in range(20):
+        sample = rb.sample()
+        assert "priority_weight" in sample.keys()  # noqa: SIM118 (TensorDict)
+        loss(sample)
+        assert sample["td_error"].shape == (size, 1)
+        rb.update_tensordict_priority(sample)
+    after = high_fraction()
+    assert before < 0.7 and after > 0.9, (before, after)
+
+
+@pytest.mark.filterwarnings("ignore:__array__ implementation:DeprecationWarning")
+def test_prioritized_replay_buffer_2d_storage(make_batch):
+    """A [envs, time] storage: the per-agent td_error crash of TORCHRL-NOTES must not happen."""
+    loss = _real_loss()
+    data = make_batch(12, 3, 2, K, obs_features=6).reshape(3, 4)
+    rb = TensorDictPrioritizedReplayBuffer(
+        alpha=0.6, beta=0.4, storage=LazyTensorStorage(12, ndim=2), batch_size=6
+    )
+    rb.extend(data)
+    sample = rb.sample()
+    loss(sample)
+    rb.update_tensordict_priority(sample)
+
+
+def test_missing_and_misshaped_inputs_are_named(make_batch):
+    loss = _real_loss()
+    data = make_batch(4, 3, 2, K, obs_features=6)
+    with pytest.raises(KeyError, match=r"'next', 'agents', 'reward'.*\[\*B, N, 1\]"):
+        loss(data.exclude(("next", "agents", "reward")))
+    bad = data.clone()
+    bad["next", "agents", "terminated"] = torch.zeros(4, 3, 1, dtype=torch.bool)
+    bad["steps_to_next_obs"] = torch.ones(4, 2, dtype=torch.int64)
+    with pytest.raises(ValueError, match=r"steps_to_next_obs.*\[\*B, 1\]"):
+        loss(bad)
+    bad = data.clone()
+    bad["agents", "action"] = bad["agents", "action"].float()
+    with pytest.raises(ValueError, match="int64"):
+        loss(bad)
+    with pytest.raises(KeyError, match=r"'agents', 'observation'"):
+        loss(data.exclude(("next", "agents", "observation")))
+    bad = data.clone()
+    bad["priority_weight"] = torch.ones(4, 3)
+    with pytest.raises(ValueError, match="priority_weight"):
+        loss(bad)
+
+
+def test_terminated_falls_back_to_done(make_batch):
+    loss = _real_loss()
+    term = torch.rand(6, 3, 1) < 0.5
+    data = make_batch(6, 3, 2, K, obs_features=6, terminated=term)
+    ref = loss(data.clone())
+    torch.testing.assert_close(loss(data.exclude(("next", "agents", "terminated"))), ref)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(global_value_weight=1.5), "global_value_weight"),
+        (dict(team_reward="max"), "team_reward"),
+        (dict(global_termination="any"), "global_termination"),
+        (dict(loss_function="huber"), "loss_function"),
+        (dict(priority_reduction="sum"), "priority_reduction"),
+        (dict(agent_target=False, next_value_from="target"), "next_value_from"),
+        (dict(gamma=1.5), "gamma"),
+    ],
+)
+def test_bad_switches_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        _real_loss(**kwargs)
+
+
+def test_value_estimator_is_td0_only(make_batch):
+    loss = _real_loss()
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=0.5)
+    assert loss.gamma.item() == 0.5
+    loss.gamma = 0.7  # schedulable buffer
+    assert loss.gamma.item() == pytest.approx(0.7)
+    for other in (ValueEstimators.TD1, ValueEstimators.TDLambda, ValueEstimators.GAE):
+        with pytest.raises(NotImplementedError, match="TD0"):
+            loss.make_value_estimator(other)
+    with pytest.raises(TypeError, match="lmbda"):
+        loss.make_value_estimator(ValueEstimators.TD0, lmbda=0.9)
+
+
+def test_group_name_and_set_keys(make_batch):
+    torch.manual_seed(0)
+    qnet = DuelingQModule(MultiAgentDuelingNet(6, 3, 2, K), group="robots")
+    mixer = TensorDictModule(
+        GlobalValueMixer(3), in_keys=[("robots", "state_value")], out_keys=["V"]
+    )
+    loss = GDQLoss(qnet, mixer, group="robots")
+    loss.set_keys(global_state_value="V", priority="prio")
+    data = make_batch(5, 3, 2, K, obs_features=6, group="robots")
+    loss(data)
+    assert data["prio"].shape == (5, 1)
+    assert ("robots", "action") in loss.in_keys
+
+
+def test_state_dict_roundtrip(make_batch):
+    loss = _real_loss()
+    data = make_batch(5, 3, 2, K, obs_features=6)
+    ref = loss(data.clone())
+    other = _real_loss()
+    with torch.no_grad():
+        for p in other.parameters():
+            p.add_(1.0)
+    other.load_state_dict(loss.state_dict())
+    torch.testing.assert_close(other(data.clone()), ref)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_gdq_on_cuda(make_batch):
+    loss = _real_loss().to("cuda")
+    data = make_batch(8, 3, 2, K, obs_features=6, steps=torch.full((8, 1), 3)).to("cuda")
+    out = loss(data)
+    (out["loss_agents"] + out["loss_global"]).backward()
+    assert data["td_error"].device.type == "cuda"
