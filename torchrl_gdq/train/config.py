@@ -77,7 +77,8 @@ class AlgoConfig:
     global_value_weight: float = 1.0  # share of V_G' in the robot target (1: the paper)
     team_reward: Literal["mean", "sum"] = "mean"
     global_termination: Literal["survival", "all", "none"] = "survival"
-    global_value_source: Literal["target", "online"] = "target"
+    # which agent nets give the next V_i fed to V_G' (auto: target if agent_target else online)
+    next_value_from: Literal["auto", "target", "online"] = "auto"
     mixing_embed_dim: int = 32  # QMIX
 
 
@@ -321,10 +322,17 @@ def _apply(cfg: TrainConfig, key: str, value: Any) -> None:
 
 
 def _parse_value(text: str) -> Any:
+    """YAML scalar or list; numbers YAML 1.1 reads as strings (``3e-4``) become floats."""
     try:
-        return yaml.safe_load(text) if text != "" else ""
+        value = yaml.safe_load(text) if text != "" else ""
     except yaml.YAMLError:
         return text
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
 
 
 def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ()) -> TrainConfig:

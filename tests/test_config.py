@@ -1,0 +1,81 @@
+"""Config validation: unknown keys, wrong types and impossible values name the key and value."""
+
+import pytest
+
+from torchrl_gdq.train.config import (
+    ConfigError,
+    TrainConfig,
+    config_from_dict,
+    config_to_dict,
+    load_config,
+    save_config,
+)
+
+
+def test_defaults_are_valid():
+    cfg = TrainConfig()
+    assert cfg.algo.name == "gdq" and cfg.env.n_robots == 4
+
+
+def test_overrides_and_section_shorthand():
+    cfg = load_config(
+        overrides=[
+            "algo=qmix",
+            "env.n_robots=8",
+            "model.num_cells=[64, 64]",
+            "optim.lr=3e-4",
+            "algo.agent_target=false",
+        ]
+    )
+    assert cfg.algo.name == "qmix"
+    assert cfg.env.n_robots == 8
+    assert cfg.model.num_cells == (64, 64)
+    assert cfg.optim.lr == pytest.approx(3e-4)
+    assert cfg.algo.agent_target is False
+
+
+@pytest.mark.parametrize(
+    "override, fragment",
+    [
+        ("algo.nope=1", "unknown config key 'algo.nope'"),
+        ("nope=1", "unknown config key 'nope'"),
+        ("algo=sarsa", "algo.name='sarsa' is not allowed"),
+        ("env.n_robots=2.5", "env.n_robots=2.5 has the wrong type"),
+        ("env.n_robots=true", "env.n_robots=True has the wrong type"),
+        ("algo.n_step=0", "algo.n_step=0 is not allowed"),
+        ("exploration.eps_start=1.5", "exploration.eps_start=1.5 is not allowed"),
+        ("exploration.eps_end=-0.1", "exploration.eps_end=-0.1 is not allowed"),
+        ("replay.batch_size=300000", "replay.batch_size=300000 is larger than replay.capacity"),
+        ("algo.gamma=1.2", "algo.gamma=1.2 is not allowed"),
+        ("model.core=lstm", "needs env.history >= 1"),
+        ("frames_per_batch=100", "not a multiple of env.num_envs=16"),
+        ("algo.agent_target=maybe", "algo.agent_target='maybe' has the wrong type"),
+        ("logging.backends=[csv, mlflow]", "logging.backends"),
+        ("seed", "not of the form key=value"),
+    ],
+)
+def test_bad_values_are_refused_with_the_key(override, fragment):
+    with pytest.raises(ConfigError, match=None) as err:
+        load_config(overrides=[override])
+    assert fragment in str(err.value)
+
+
+def test_yaml_round_trip(tmp_path):
+    cfg = load_config(overrides=["algo=vdn", "model.num_cells=[32]", "seed=7"])
+    path = tmp_path / "cfg.yaml"
+    save_config(cfg, path)
+    again = load_config(path)
+    assert config_to_dict(again) == config_to_dict(cfg)
+    # a file, then overrides on top
+    assert load_config(path, ["seed=9"]).seed == 9
+
+
+def test_yaml_file_errors(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(tmp_path / "missing.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("algo:\n  gamma: high\n")
+    with pytest.raises(ConfigError, match="algo.gamma='high' has the wrong type"):
+        load_config(bad)
+    with pytest.raises(ConfigError, match="expected a mapping"):
+        config_from_dict({"algo": {"name": "gdq"}, "replay": 3})

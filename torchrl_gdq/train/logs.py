@@ -1,0 +1,146 @@
+"""Run outputs: ``metrics.csv`` / ``eval.csv`` (always), torchrl loggers, learning-curve plots."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+from torchrl_gdq.train.config import TrainConfig, config_to_dict
+
+__all__ = ["RunLogger", "plot_learning_curve", "plot_diagnostics"]
+
+
+def _write_csv(path: Path, rows: list[dict[str, float]]) -> None:
+    if not rows:
+        return
+    fields: list[str] = []
+    for row in rows:
+        fields += [k for k in row if k not in fields]
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
+
+
+class RunLogger:
+    """Writes every logged row to ``metrics.csv`` (training) or ``eval.csv`` (evaluation), and
+    forwards scalars to the torchrl loggers named in ``cfg.logging.backends``.
+
+    The CSV files are rewritten from the run's history, so a resumed run never duplicates rows.
+    """
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path) -> None:
+        self.run_dir = run_dir
+        self.rows: list[dict[str, float]] = []
+        self.eval_rows: list[dict[str, float]] = []
+        self.backends = [_make_backend(name, cfg, run_dir) for name in cfg.logging.backends]
+
+    def restore(self, rows: list[dict[str, float]], eval_rows: list[dict[str, float]]) -> None:
+        self.rows, self.eval_rows = list(rows), list(eval_rows)
+
+    def log(self, row: dict[str, float], step: int, eval: bool = False) -> None:
+        (self.eval_rows if eval else self.rows).append(row)
+        _write_csv(
+            self.run_dir / ("eval.csv" if eval else "metrics.csv"),
+            self.eval_rows if eval else self.rows,
+        )
+        for backend in self.backends:
+            for key, value in row.items():
+                if key != "frames" and isinstance(value, (int, float)) and math.isfinite(value):
+                    backend.log_scalar(key, value, step=step)
+
+    def finish(self) -> None:
+        if self.rows:
+            plot_learning_curve(self.rows, self.run_dir / "learning_curve.png")
+            plot_diagnostics(self.rows, self.run_dir / "diagnostics.png")
+        for backend in self.backends:
+            experiment = getattr(backend, "experiment", None)
+            if hasattr(experiment, "finish"):
+                experiment.finish()
+
+
+def _make_backend(name: str, cfg: TrainConfig, run_dir: Path) -> Any:
+    if name == "csv":
+        from torchrl.record.loggers import CSVLogger
+
+        return CSVLogger(exp_name="torchrl_csv", log_dir=str(run_dir))
+    if name == "tensorboard":
+        from torchrl.record.loggers import TensorboardLogger
+
+        return TensorboardLogger(exp_name="tensorboard", log_dir=str(run_dir))
+    if name == "wandb":
+        from torchrl.record.loggers import WandbLogger
+
+        os.environ.setdefault("WANDB_MODE", cfg.logging.wandb_mode)
+        logger = WandbLogger(
+            exp_name=run_dir.name,
+            save_dir=str(run_dir),
+            project=cfg.logging.wandb_project,
+            offline=cfg.logging.wandb_mode != "online",
+            log_env_packages=False,
+        )
+        logger.log_hparams(config_to_dict(cfg))
+        return logger
+    raise ValueError(f"unknown logging backend {name!r}: expected csv, wandb or tensorboard")
+
+
+def _series(rows: list[dict[str, float]], key: str) -> tuple[list[float], list[float]]:
+    pairs = [(r["frames"], r[key]) for r in rows if key in r and math.isfinite(r[key])]
+    return [p[0] for p in pairs], [p[1] for p in pairs]
+
+
+def plot_learning_curve(rows: list[dict[str, float]], path: Path) -> None:
+    """Success and collision rate (last 100 epochs per robot) against frames."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for key, label in (("train/success", "success %"), ("train/collision", "collision %")):
+        x, y = _series(rows, key)
+        ax.plot(x, y, label=label)
+    ax.set_xlabel("env steps (all envs)")
+    ax.set_ylabel("% of the last 100 epochs per robot")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+_DIAGNOSTICS = (
+    ("value", ("loss/state_value", "loss/global_value", "loss/target_value")),
+    ("|td|", ("loss/td_abs", "loss/td_abs_global")),
+    ("loss", ("loss/loss_agents", "loss/loss_global")),
+    ("terminal share", ("loss/terminal_fraction",)),
+)
+
+
+def plot_diagnostics(rows: list[dict[str, float]], path: Path) -> None:
+    """The values that reveal a collapse (V, V_G, targets, TD errors), one panel each."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(_DIAGNOSTICS), figsize=(4 * len(_DIAGNOSTICS), 3))
+    for ax, (title, keys) in zip(axes, _DIAGNOSTICS, strict=True):
+        for key in keys:
+            x, y = _series(rows, key)
+            if x:
+                ax.plot(x, y, label=key.split("/", 1)[1])
+        ax.set_title(title)
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+        if ax.lines:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

@@ -1,0 +1,352 @@
+"""The training loop: Collector -> n-step -> prioritized replay -> loss -> Adam -> targets.
+
+The loop only wires the pieces together through TensorDict keys (``docs/keys.md``); which
+algorithm runs is decided by :func:`~torchrl_gdq.train.builders.make_loss` alone.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+
+from torchrl_gdq.train import builders
+from torchrl_gdq.train.checkpoint import load_checkpoint, save_checkpoint
+from torchrl_gdq.train.config import TrainConfig, config_from_dict, config_to_dict, save_config
+from torchrl_gdq.train.evaluate import evaluate
+from torchrl_gdq.train.logs import RunLogger
+from torchrl_gdq.train.metrics import EpochTracker, epoch_records
+from torchrl_gdq.train.nstep import NStepBuilder
+
+__all__ = ["Trainer", "NonFiniteLossError"]
+
+CHECKPOINT_FORMAT = 1
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A loss became NaN or inf; a checkpoint from before that update was written."""
+
+
+class Trainer:
+    """One training run of ``cfg`` in ``run_dir``.
+
+    Example:
+        >>> from torchrl_gdq.train import load_config
+        >>> cfg = load_config(overrides=["total_frames=256", "env.num_envs=2", "env.n_robots=2",
+        ...     "frames_per_batch=64", "replay.warmup_frames=64", "replay.batch_size=32",
+        ...     "logging.progress=false", "eval.steps=20", "eval.num_envs=1", "eval.gif=false"])
+        >>> import tempfile; run = Trainer(cfg, tempfile.mkdtemp()).train()  # doctest: +SKIP
+    """
+
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path) -> None:
+        self.cfg = cfg
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        torch.set_num_threads(cfg.threads)
+        _seed_everything(cfg.seed)
+        self.device = torch.device(cfg.device)
+
+        self.env = builders.make_env(cfg, train=True)
+        self.qnet = builders.make_qnet(cfg, self.env)
+        self.explorer = builders.make_explorer(cfg, self.env)
+        self.policy = builders.make_policy(self.qnet, self.explorer)
+        self.greedy_policy = builders.make_policy(self.qnet, None)
+        self.loss_module, self.target_updater = builders.make_loss(cfg, self.qnet, self.env)
+        self.optimizer = torch.optim.Adam(self.loss_module.parameters(), lr=cfg.optim.lr)
+        self.scheduler = builders.make_scheduler(cfg, self.optimizer)
+        self.buffer_rng = torch.Generator().manual_seed(cfg.seed + 1)
+        self.buffer = builders.make_replay(cfg, self.buffer_rng)
+        self.nstep = NStepBuilder(
+            cfg.algo.n_step,
+            cfg.algo.gamma,
+            obs_keys=builders.obs_keys(cfg, self.env),
+            action_key=("agents", "action"),
+        )
+        self.collector = Collector(
+            self.env,
+            self.policy,
+            frames_per_batch=cfg.frames_per_batch // cfg.env.num_envs * cfg.env.num_envs,
+            total_frames=-1,
+            auto_register_policy_transforms=False,
+        )
+        self.tracker = EpochTracker(cfg.env.n_robots)
+        self.logger = RunLogger(cfg, self.run_dir)
+        self.frames = 0
+        self.updates = 0
+        self.train_time = 0.0
+        self.last_log = self.last_eval = self.last_ckpt = 0
+        self.history: list[dict[str, float]] = []
+        self.eval_history: list[dict[str, float]] = []
+        save_config(cfg, self.run_dir / "config.yaml")
+
+    # ------------------------------------------------------------------ resume
+    @classmethod
+    def resume(cls, run_dir: str | Path, overrides: dict[str, Any] | None = None) -> Trainer:
+        """Rebuild the run in ``run_dir`` from its latest checkpoint."""
+        state, buffer_dir = load_checkpoint(run_dir)
+        cfg_dict = state["config"]
+        for key, value in (overrides or {}).items():
+            section, _, leaf = key.rpartition(".")
+            target = cfg_dict
+            for part in section.split(".") if section else []:
+                target = target[part]
+            target[leaf] = value
+        trainer = cls(config_from_dict(cfg_dict), run_dir)
+        trainer.load_state_dict(state, buffer_dir)
+        return trainer
+
+    def state_dict(self) -> dict[str, Any]:
+        carrier = self.collector._carrier.exclude("collector")
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "config": config_to_dict(self.cfg),
+            "loss_module": self.loss_module.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "explorer": self.explorer.state_dict(),
+            "env": self.env.state_dict(),
+            "carrier": carrier.to_dict(),
+            "nstep": self.nstep.state_dict(),
+            "tracker": self.tracker.state_dict(),
+            "counters": {
+                "frames": self.frames,
+                "updates": self.updates,
+                "train_time": self.train_time,
+                "last_log": self.last_log,
+                "last_eval": self.last_eval,
+                "last_ckpt": self.last_ckpt,
+                "beta": self._beta(),
+            },
+            "history": self.history,
+            "eval_history": self.eval_history,
+            "rng": {
+                "torch": torch.get_rng_state(),
+                "numpy": _numpy_state_to_dict(np.random.get_state()),
+                "python": _python_state_to_list(random.getstate()),
+                "buffer": self.buffer_rng.get_state(),
+            },
+        }
+
+    def load_state_dict(self, state: dict[str, Any], buffer_dir: Path | None) -> None:
+        self.loss_module.load_state_dict(state["loss_module"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.explorer.load_state_dict(state["explorer"])
+        self.env.load_state_dict(state["env"])
+        carrier = TensorDict.from_dict(state["carrier"], batch_size=self.env.batch_size)
+        self.collector._carrier.update(carrier.to(self.collector._carrier.device))
+        self.nstep.load_state_dict(state["nstep"])
+        self.tracker.load_state_dict(state["tracker"])
+        c = state["counters"]
+        self.frames, self.updates, self.train_time = c["frames"], c["updates"], c["train_time"]
+        self.last_log, self.last_eval, self.last_ckpt = (
+            c["last_log"],
+            c["last_eval"],
+            c["last_ckpt"],
+        )
+        self.history = list(state["history"])
+        self.eval_history = list(state["eval_history"])
+        if buffer_dir is not None:
+            self.buffer.loads(buffer_dir)
+        self._set_beta(c["beta"])
+        rng = state["rng"]
+        torch.set_rng_state(rng["torch"])
+        np.random.set_state(_numpy_state_from_dict(rng["numpy"]))
+        random.setstate(_python_state_from_list(rng["python"]))
+        self.buffer_rng.set_state(rng["buffer"])
+        self.logger.restore(self.history, self.eval_history)
+
+    def save(self, name: str | None = None) -> Path:
+        """Write a checkpoint of everything needed to resume bit-for-bit."""
+        name = name or f"ckpt-{self.frames:010d}"
+        write = self.buffer.dumps if self.cfg.checkpoint.keep_buffer else None
+        return save_checkpoint(self.run_dir, name, self.state_dict(), write)
+
+    # ------------------------------------------------------------------ loop
+    def _beta(self) -> float:
+        sampler = getattr(self.buffer, "_sampler", None)
+        return float(getattr(sampler, "beta", 0.0))
+
+    def _set_beta(self, beta: float) -> None:
+        sampler = getattr(self.buffer, "_sampler", None)
+        if hasattr(sampler, "beta"):
+            sampler.beta = beta
+
+    def _anneal_beta(self) -> None:
+        r = self.cfg.replay
+        frac = min(1.0, self.frames / max(1, self.cfg.total_frames))
+        self._set_beta(r.beta_start + frac * (r.beta_end - r.beta_start))
+
+    def _update(self) -> dict[str, float]:
+        sample = self.buffer.sample().to(self.device)
+        out = self.loss_module(sample)
+        loss = sum(v for k, v in out.items() if k.startswith("loss_"))
+        if not torch.isfinite(loss):
+            path = self.save("ckpt-before-nonfinite")
+            raise NonFiniteLossError(
+                f"the loss became {loss.item()} at update {self.updates} (frame {self.frames}); "
+                f"a checkpoint from before this update is in {path}. Values: "
+                + ", ".join(f"{k}={v.item():.4g}" for k, v in out.items())
+            )
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.cfg.optim.grad_clip > 0:
+            gn = torch.nn.utils.clip_grad_norm_(
+                self.loss_module.parameters(), self.cfg.optim.grad_clip
+            )
+        else:
+            gn = torch.zeros(())
+        self.optimizer.step()
+        self.scheduler.step()
+        self.buffer.update_tensordict_priority(sample)
+        self.target_updater.step()
+        self.updates += 1
+        stats = {k: v.detach() for k, v in out.items()}
+        stats["grad_norm"] = gn.detach()
+        return stats
+
+    def train(self) -> dict[str, Any]:
+        """Run until ``total_frames`` or ``time_budget_s``; return the final summary."""
+        cfg = self.cfg
+        bar = _progress(cfg, self.frames)
+        update_stats: list[dict[str, torch.Tensor]] = []
+        t_start = time.perf_counter() - self.train_time
+        try:
+            for batch in self.collector:
+                n = batch.numel()
+                self.frames += n
+                self.explorer.step(n)
+                self.tracker.add(epoch_records(batch))
+                self.buffer.extend(self.nstep(batch).to(self.buffer_device))
+                if len(self.buffer) >= max(cfg.replay.warmup_frames, cfg.replay.batch_size):
+                    self._anneal_beta()
+                    for _ in range(cfg.optim.updates_per_batch):
+                        update_stats.append(self._update())
+                self.train_time = time.perf_counter() - t_start
+                done = self.frames >= cfg.total_frames or (
+                    cfg.time_budget_s > 0 and self.train_time >= cfg.time_budget_s
+                )
+                if self.frames - self.last_log >= cfg.logging.interval_frames or done:
+                    self._log(update_stats, bar)
+                    update_stats = []
+                if cfg.eval.interval_frames and (
+                    self.frames - self.last_eval >= cfg.eval.interval_frames
+                ):
+                    self.run_eval()
+                if cfg.checkpoint.interval_frames and (
+                    self.frames - self.last_ckpt >= cfg.checkpoint.interval_frames
+                ):
+                    self.last_ckpt = self.frames
+                    self.save()
+                if bar is not None:
+                    bar.update(n)
+                if done:
+                    break
+        finally:
+            if bar is not None:
+                bar.close()
+        final_eval = self.run_eval(gif=cfg.eval.gif)
+        self.save()
+        self.logger.finish()
+        return {"train": self.tracker.summary(), "eval": final_eval, "frames": self.frames}
+
+    @property
+    def buffer_device(self) -> torch.device:
+        return torch.device("cpu") if self.device.type == "cpu" else self.device
+
+    def _log(self, update_stats: list[dict[str, torch.Tensor]], bar: Any) -> None:
+        self.last_log = self.frames
+        row: dict[str, float] = {
+            "frames": float(self.frames),
+            "updates": float(self.updates),
+            "time_s": self.train_time,
+            "fps": self.frames / max(self.train_time, 1e-9),
+            "eps": float(self.explorer.eps),
+            "beta": self._beta(),
+            "lr": self.optimizer.param_groups[0]["lr"],
+        }
+        row.update({f"train/{k}": v for k, v in self.tracker.summary().items()})
+        if update_stats:
+            keys = update_stats[0].keys()
+            for k in keys:
+                values = torch.stack([s[k].float() for s in update_stats])
+                row[f"loss/{k}"] = values.mean().item()
+        self.history.append(row)
+        self.logger.log(row, step=self.frames)
+        if bar is not None:
+            succ = row.get("train/success", math.nan)
+            bar.set_postfix(
+                success=f"{succ:.0f}%", eps=f"{row['eps']:.2f}", fps=f"{row['fps']:.0f}"
+            )
+
+    def run_eval(self, gif: bool = False) -> dict[str, float]:
+        """Greedy evaluation on ``cfg.eval.map`` with the same goal sequence every time."""
+        self.last_eval = self.frames
+        env = builders.make_env(self.cfg, train=False)
+        state = _rng_snapshot()
+        try:
+            result = evaluate(env, self.greedy_policy, self.cfg.eval.steps)
+            if gif:
+                builders.write_gif(self.cfg, self.greedy_policy, self.run_dir / "eval.gif")
+        finally:
+            _rng_restore(state)
+            env.close()
+        row = {"frames": float(self.frames), **{f"eval/{k}": float(v) for k, v in result.items()}}
+        self.eval_history.append(row)
+        self.logger.log(row, step=self.frames, eval=True)
+        return result
+
+
+# ---------------------------------------------------------------------------------------------
+def _seed_everything(seed: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed % (2**32))
+    random.seed(seed)
+
+
+def _rng_snapshot() -> tuple:
+    return torch.get_rng_state(), np.random.get_state(), random.getstate()
+
+
+def _rng_restore(state: tuple) -> None:
+    torch.set_rng_state(state[0])
+    np.random.set_state(state[1])
+    random.setstate(state[2])
+
+
+def _numpy_state_to_dict(state: tuple) -> dict:
+    return {
+        "name": state[0],
+        "keys": torch.from_numpy(state[1].astype(np.int64)),
+        "pos": int(state[2]),
+        "has_gauss": int(state[3]),
+        "gauss": float(state[4]),
+    }
+
+
+def _numpy_state_from_dict(d: dict) -> tuple:
+    keys = d["keys"].numpy().astype(np.uint32)
+    return (d["name"], keys, d["pos"], d["has_gauss"], d["gauss"])
+
+
+def _python_state_to_list(state: tuple) -> list:
+    return [state[0], list(state[1]), state[2]]
+
+
+def _python_state_from_list(s: list) -> tuple:
+    return (s[0], tuple(s[1]), s[2])
+
+
+def _progress(cfg: TrainConfig, initial: int):
+    if not cfg.logging.progress:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=cfg.total_frames, initial=initial, unit="frame", dynamic_ncols=True)
