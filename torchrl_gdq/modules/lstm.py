@@ -50,7 +50,7 @@ class MatmulLSTM(nn.Module):
     def reset_parameters(self) -> None:
         """Uniform in ``[-1/sqrt(H), 1/sqrt(H)]``, as ``nn.LSTM``."""
         bound = 1.0 / math.sqrt(self.hidden_size)
-        for p in self.parameters():
+        for p in (self.weight_ih, self.weight_hh, self.bias_ih, self.bias_hh):
             nn.init.uniform_(p, -bound, bound)
 
     def extra_repr(self) -> str:
