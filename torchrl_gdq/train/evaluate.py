@@ -8,24 +8,28 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
-from torchrl_gdq.train.metrics import epoch_records, summarize_epochs
+from torchrl_gdq.train.metrics import CoopNavTrainingMetrics, NavigationMetrics
 
 __all__ = ["evaluate", "evaluate_checkpoint", "load_policy"]
 
 
 @torch.no_grad()
-def evaluate(env: EnvBase, policy: TensorDictModuleBase, steps: int) -> dict[str, float]:
+def evaluate(
+    env: EnvBase, policy: TensorDictModuleBase, steps: int, task: str = "navigation"
+) -> dict[str, float]:
     """Roll ``policy`` for ``steps`` env steps (all envs at once) from a fresh reset.
 
     Crashed robots are respawned as in training (``step_and_maybe_reset``). Epochs still running
     at the end are not counted.
 
     Returns:
-        ``epochs``, ``success`` %, ``collision`` %, ``timeout`` %, mean epoch ``reward``, mean
-        epoch length ``steps``.
+        navigation: ``epochs``, ``success`` %, ``collision`` %, ``timeout`` %, mean epoch
+        ``reward``, mean epoch length ``steps``; coop_nav: the Fig. 3 metrics.
     """
     rollout = env.rollout(steps, policy, break_when_any_done=False)
-    return summarize_epochs(epoch_records(rollout))
+    if task == "navigation":
+        return NavigationMetrics.evaluate(rollout)
+    return CoopNavTrainingMetrics.evaluate(rollout)
 
 
 def load_policy(checkpoint: str | Path, device: str | None = None):
@@ -65,6 +69,6 @@ def evaluate_checkpoint(
     d["eval"].update(map=map, num_envs=num_envs, seed=seed, steps=steps)
     env = builders.make_env(config_from_dict(d), train=False)
     try:
-        return evaluate(env, policy, steps)
+        return evaluate(env, policy, steps, cfg.env.name)
     finally:
         env.close()

@@ -11,7 +11,14 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
-__all__ = ["EpochTracker", "epoch_records", "summarize_epochs"]
+__all__ = [
+    "EpochTracker",
+    "epoch_records",
+    "summarize_epochs",
+    "NavigationMetrics",
+    "CoopNavTrainingMetrics",
+    "make_task_metrics",
+]
 
 _OUTCOMES = ("success", "collision", "timeout")
 
@@ -73,16 +80,18 @@ class EpochTracker:
     def __init__(self, n_robots: int, window: int = 100) -> None:
         self.n_robots, self.window = n_robots, window
         self.total_epochs = 0
-        keys = ("success", "collision", "epoch_return", "epoch_length")
         self._hist: dict[str, list[torch.Tensor]] = {
-            k: [torch.zeros(0) for _ in range(n_robots)] for k in keys
+            k: [torch.zeros(0) for _ in range(n_robots)] for k in self._FIELDS
         }
+
+    _FIELDS = {"success": "success", "collision": "collision", "reward": "epoch_return",
+               "steps": "epoch_length"}  # fmt: skip
 
     def add(self, records: dict[str, torch.Tensor]) -> None:
         robot = records["robot"].cpu()
         self.total_epochs += int(robot.numel())
         for k, hist in self._hist.items():
-            values = records[k].float().cpu()
+            values = records[self._FIELDS[k]].float().cpu()
             for i in range(self.n_robots):
                 hist[i] = torch.cat([hist[i], values[robot == i]])[-self.window :]
 
@@ -101,3 +110,71 @@ class EpochTracker:
     def load_state_dict(self, state: dict) -> None:
         self.total_epochs = int(state["total_epochs"])
         self._hist = {k: [t.clone() for t in v] for k, v in state["hist"].items()}
+
+
+class NavigationMetrics:
+    """Training and evaluation metrics of the navigation task (per-robot epochs)."""
+
+    headline = "success"
+
+    def __init__(self, n_robots: int, window: int = 100) -> None:
+        self.tracker = EpochTracker(n_robots, window)
+
+    def add(self, batch: TensorDictBase) -> None:
+        self.tracker.add(epoch_records(batch))
+
+    def summary(self) -> dict[str, float]:
+        return self.tracker.summary()
+
+    @staticmethod
+    def evaluate(rollout: TensorDictBase) -> dict[str, float]:
+        return summarize_epochs(epoch_records(rollout))
+
+    def state_dict(self) -> dict:
+        return self.tracker.state_dict()
+
+    def load_state_dict(self, state: dict) -> None:
+        self.tracker.load_state_dict(state)
+
+
+class CoopNavTrainingMetrics:
+    """The paper's Fig. 3 metrics (reward, landmark distance, collision %) over the last
+    ``window`` finished episodes of cooperative navigation."""
+
+    headline = "episode_reward"
+
+    def __init__(self, window: int = 100) -> None:
+        from torchrl_gdq.envs.particle import CoopNavMetrics
+
+        self._metrics = CoopNavMetrics()
+        self.window = window
+
+    def add(self, batch: TensorDictBase) -> None:
+        self._metrics.update(batch)
+
+    def summary(self) -> dict[str, float]:
+        per = self._metrics.per_episode()
+        n = per["episode_reward"].numel()
+        out = {k: (v[-self.window :].mean().item() if n else float("nan")) for k, v in per.items()}
+        out["episodes"] = float(n)
+        return out
+
+    @staticmethod
+    def evaluate(rollout: TensorDictBase) -> dict[str, float]:
+        from torchrl_gdq.envs.particle import CoopNavMetrics
+
+        return CoopNavMetrics().update(rollout).compute()
+
+    def state_dict(self) -> dict:
+        return {"running": self._metrics._running, "episodes": self._metrics._episodes}
+
+    def load_state_dict(self, state: dict) -> None:
+        self._metrics._running = state["running"]
+        self._metrics._episodes = {k: list(v) for k, v in state["episodes"].items()}
+
+
+def make_task_metrics(env_name: str, n_robots: int):
+    """The metrics object of a task: ``add(batch)``, ``summary()``, ``evaluate(rollout)``."""
+    if env_name == "navigation":
+        return NavigationMetrics(n_robots)
+    return CoopNavTrainingMetrics()

@@ -22,7 +22,7 @@ from torchrl_gdq.train.checkpoint import load_checkpoint, save_checkpoint
 from torchrl_gdq.train.config import TrainConfig, config_from_dict, config_to_dict, save_config
 from torchrl_gdq.train.evaluate import evaluate
 from torchrl_gdq.train.logs import RunLogger
-from torchrl_gdq.train.metrics import EpochTracker, epoch_records
+from torchrl_gdq.train.metrics import make_task_metrics
 from torchrl_gdq.train.nstep import NStepBuilder
 
 __all__ = ["Trainer", "NonFiniteLossError"]
@@ -76,7 +76,7 @@ class Trainer:
             total_frames=-1,
             auto_register_policy_transforms=False,
         )
-        self.tracker = EpochTracker(cfg.env.n_robots)
+        self.metrics = make_task_metrics(cfg.env.name, cfg.env.n_robots)
         self.logger = RunLogger(cfg, self.run_dir)
         self.frames = 0
         self.updates = 0
@@ -114,7 +114,7 @@ class Trainer:
             "env": self.env.state_dict(),
             "carrier": carrier.to_dict(),
             "nstep": self.nstep.state_dict(),
-            "tracker": self.tracker.state_dict(),
+            "metrics": self.metrics.state_dict(),
             "counters": {
                 "frames": self.frames,
                 "updates": self.updates,
@@ -143,7 +143,7 @@ class Trainer:
         carrier = TensorDict.from_dict(state["carrier"], batch_size=self.env.batch_size)
         self.collector._carrier.update(carrier.to(self.collector._carrier.device))
         self.nstep.load_state_dict(state["nstep"])
-        self.tracker.load_state_dict(state["tracker"])
+        self.metrics.load_state_dict(state["metrics"])
         c = state["counters"]
         self.frames, self.updates, self.train_time = c["frames"], c["updates"], c["train_time"]
         self.last_log, self.last_eval, self.last_ckpt = (
@@ -187,7 +187,7 @@ class Trainer:
     def _update(self) -> dict[str, float]:
         sample = self.buffer.sample().to(self.device)
         out = self.loss_module(sample)
-        loss = sum(v for k, v in out.items() if k.startswith("loss_"))
+        loss = sum(v for k, v in out.items() if k.startswith("loss"))
         if not torch.isfinite(loss):
             path = self.save("ckpt-before-nonfinite")
             raise NonFiniteLossError(
@@ -223,7 +223,7 @@ class Trainer:
                 n = batch.numel()
                 self.frames += n
                 self.explorer.step(n)
-                self.tracker.add(epoch_records(batch))
+                self.metrics.add(batch)
                 self.buffer.extend(self.nstep(batch).to(self.buffer_device))
                 if len(self.buffer) >= max(cfg.replay.warmup_frames, cfg.replay.batch_size):
                     self._anneal_beta()
@@ -255,7 +255,7 @@ class Trainer:
         final_eval = self.run_eval(gif=cfg.eval.gif)
         self.save()
         self.logger.finish()
-        return {"train": self.tracker.summary(), "eval": final_eval, "frames": self.frames}
+        return {"train": self.metrics.summary(), "eval": final_eval, "frames": self.frames}
 
     @property
     def buffer_device(self) -> torch.device:
@@ -272,7 +272,7 @@ class Trainer:
             "beta": self._beta(),
             "lr": self.optimizer.param_groups[0]["lr"],
         }
-        row.update({f"train/{k}": v for k, v in self.tracker.summary().items()})
+        row.update({f"train/{k}": v for k, v in self.metrics.summary().items()})
         if update_stats:
             keys = update_stats[0].keys()
             for k in keys:
@@ -281,9 +281,11 @@ class Trainer:
         self.history.append(row)
         self.logger.log(row, step=self.frames)
         if bar is not None:
-            succ = row.get("train/success", math.nan)
+            key = self.metrics.headline
             bar.set_postfix(
-                success=f"{succ:.0f}%", eps=f"{row['eps']:.2f}", fps=f"{row['fps']:.0f}"
+                {key: f"{row.get(f'train/{key}', math.nan):.3g}"},
+                eps=f"{row['eps']:.2f}",
+                fps=f"{row['fps']:.0f}",
             )
 
     def run_eval(self, gif: bool = False) -> dict[str, float]:
@@ -292,7 +294,7 @@ class Trainer:
         env = builders.make_env(self.cfg, train=False)
         state = _rng_snapshot()
         try:
-            result = evaluate(env, self.greedy_policy, self.cfg.eval.steps)
+            result = evaluate(env, self.greedy_policy, self.cfg.eval.steps, self.cfg.env.name)
             if gif:
                 builders.write_gif(self.cfg, self.greedy_policy, self.run_dir / "eval.gif")
         finally:

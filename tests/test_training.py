@@ -1,0 +1,138 @@
+"""End to end: a tiny training run of every algorithm, resume equivalence, NaN stop, the CLI."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchrl_gdq.cli import main as cli_main
+from torchrl_gdq.train import NonFiniteLossError, Trainer, load_config
+from torchrl_gdq.train.checkpoint import CheckpointError
+
+ALGOS = ["gdq", "iql", "vdn", "qmix"]
+
+TINY = [
+    "env.num_envs=4",
+    "frames_per_batch=64",
+    "total_frames=512",
+    "replay.warmup_frames=128",
+    "replay.batch_size=32",
+    "replay.capacity=4096",
+    "optim.updates_per_batch=2",
+    "logging.progress=false",
+    "logging.interval_frames=128",
+    "logging.backends=[csv]",
+    "eval.interval_frames=0",
+    "eval.num_envs=2",
+    "eval.steps=60",
+    "eval.gif=false",
+    "checkpoint.interval_frames=256",
+    "model.num_cells=[32]",
+    "model.stream_cells=16",
+]
+NAV = ["env=navigation", "env.n_robots=2", "env.horizon=200"]
+COOP = ["env=coop_nav", "env.n_robots=3", "model.activation=tanh"]
+
+
+def _cfg(*extra: str):
+    return load_config(overrides=[*TINY, *extra])
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("task", ["navigation", "coop_vmas", "coop_mpe2"])
+def test_tiny_run_every_algorithm(tmp_path, algo, task):
+    extra = {"navigation": NAV, "coop_vmas": COOP, "coop_mpe2": [*COOP, "env.backend=pettingzoo"]}
+    cfg = _cfg(*extra[task], f"algo={algo}")
+    trainer = Trainer(cfg, tmp_path)
+    before = [p.detach().clone() for p in trainer.qnet.parameters()]
+    out = trainer.train()
+    assert out["frames"] == 512
+    # 8 batches of 4 envs x 16 steps; 3-step windows hold back 2 steps per env, so the buffer
+    # holds 56, 120, 184, ... transitions: updates (2 per batch) start at the 3rd batch
+    assert len(trainer.buffer) == 512 - 4 * 2
+    assert trainer.updates == 2 * 6
+    # training changed the robots' weights, and the policy the collector runs is the same network
+    after = list(trainer.qnet.parameters())
+    assert any(not torch.equal(a, b) for a, b in zip(after, before, strict=True))
+    collected_by = list(trainer.collector.policy.parameters())
+    assert all(p is q for p, q in zip(collected_by, after, strict=True))
+    for name in ("config.yaml", "metrics.csv", "eval.csv", "learning_curve.png", "latest"):
+        assert (tmp_path / name).exists(), name
+    assert all(math.isfinite(v) for k, v in trainer.history[-1].items() if k.startswith("loss/"))
+
+
+def _weights(trainer: Trainer) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in trainer.loss_module.state_dict().items()}
+
+
+def test_resume_is_bit_exact(tmp_path):
+    """A run killed after its checkpoint at 256 frames and resumed ends exactly as one that ran
+    straight through: same weights (online and target), metrics and priorities."""
+    cfg = _cfg(*NAV, "algo=gdq", "checkpoint.interval_frames=256")
+    straight = Trainer(cfg, tmp_path / "straight")
+    straight.train()
+
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    import shutil
+
+    shutil.copytree(tmp_path / "straight" / "ckpt-0000000256", killed / "ckpt-0000000256")
+    (killed / "latest").write_text("ckpt-0000000256\n")
+    resumed = Trainer.resume(killed)
+    assert resumed.frames == 256
+    resumed.train()
+
+    a, b = _weights(straight), _weights(resumed)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    drop = {"time_s", "fps"}
+    rows_a = [{k: v for k, v in r.items() if k not in drop} for r in straight.history]
+    rows_b = [{k: v for k, v in r.items() if k not in drop} for r in resumed.history]
+    assert rows_a == rows_b
+    sample_a = straight.buffer.sampler._sum_tree.query(0, len(straight.buffer))
+    sample_b = resumed.buffer.sampler._sum_tree.query(0, len(resumed.buffer))
+    assert sample_a == sample_b
+
+
+def test_nonfinite_loss_stops_with_a_checkpoint(tmp_path, monkeypatch):
+    cfg = _cfg(*COOP, "algo=gdq")
+    trainer = Trainer(cfg, tmp_path)
+    original = trainer.loss_module.forward
+    calls = {"n": 0}
+
+    def poisoned(td):
+        out = original(td)
+        calls["n"] += 1
+        if calls["n"] == 3:
+            out["loss_agents"] = out["loss_agents"] * float("nan")
+        return out
+
+    monkeypatch.setattr(trainer.loss_module, "forward", poisoned)
+    with pytest.raises(NonFiniteLossError, match="nan at update 2"):
+        trainer.train()
+    assert (tmp_path / "ckpt-before-nonfinite" / "state.pt").is_file()
+    again = Trainer.resume(tmp_path)
+    assert again.updates == 2
+
+
+def test_cli_train_eval_resume_and_errors(tmp_path, capsys):
+    args = ["train", *TINY, *NAV, f"logging.run_dir={tmp_path}", "logging.run_name=cli"]
+    assert cli_main(args) == 0
+    run = tmp_path / "cli"
+    assert (run / "latest").is_file()
+    assert cli_main(["eval", str(run), "--map", "test", "--steps", "40", "--num-envs", "1",
+                     "--json", str(tmp_path / "eval.json")]) == 0  # fmt: skip
+    printed = capsys.readouterr().out
+    assert "| test |" in printed and (tmp_path / "eval.json").is_file()
+    # bad input: the message names the key or the file, exit code 2, nothing written
+    assert cli_main(["train", "algo.n_step=0", f"logging.run_dir={tmp_path}"]) == 2
+    assert "algo.n_step=0" in capsys.readouterr().err
+    assert cli_main(["eval", str(tmp_path / "missing")]) == 2
+    assert "no state.pt" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli_main(["train", "--no-such-flag"])
+    with pytest.raises(CheckpointError):
+        Trainer.resume(tmp_path / "missing")
