@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -103,3 +105,73 @@ def linear_mixer():
 @pytest.fixture
 def make_batch():
     return _batch
+
+
+# -- by-hand references (plain Python scalars, one agent at a time) -------------------------
+def _elementwise(x: float, loss_function: str) -> float:
+    if loss_function == "l2":
+        return x * x
+    return 0.5 * x * x if abs(x) < 1 else abs(x) - 0.5  # smooth_l1
+
+
+def _hand_agents(data: TensorDict, D: int, K: int, target_scales=None) -> list[list[dict]]:
+    """Per transition b and agent i, from the stub net (online scales 1, target ``target_scales``):
+
+    ``q``: ``[Q_i^d(s, a_d) for d]``, ``v``: ``V_i(s)``, ``v_next`` / ``v_next_online``:
+    ``V_i(s')`` of the target / online net, ``adv_next``: ``mean_d Ã_i^d(s', a*_d)`` with
+    ``a*_d = argmax_k A_online`` and ``Ã`` of the target net (online when ``target_scales`` is None).
+    """
+
+    def dueling(row, v_scale, a_scale):
+        v = row[0] * v_scale
+        return v, [[row[1 + d * K + k] * a_scale[d][k] for k in range(K)] for d in range(D)]
+
+    def centred(adv_d, k):
+        return adv_d[k] - sum(adv_d) / len(adv_d)
+
+    online = (1.0, [[1.0] * K for _ in range(D)])
+    target = online if target_scales is None else target_scales
+    obs, nobs = (
+        data["agents", "observation"].tolist(),
+        data["next", "agents", "observation"].tolist(),
+    )
+    act = data["agents", "action"].tolist()
+    out = []
+    for b in range(len(obs)):
+        row = []
+        for i in range(len(obs[b])):
+            v, adv = dueling(obs[b][i], *online)
+            vn_on, adv_on = dueling(nobs[b][i], *online)
+            vn_t, adv_t = dueling(nobs[b][i], *target)
+            best = [max(range(K), key=lambda k, d=d: adv_on[d][k]) for d in range(D)]
+            row.append(
+                dict(
+                    q=[v + centred(adv[d], act[b][i][d]) for d in range(D)],
+                    v=v,
+                    v_next=vn_t,
+                    v_next_online=vn_on,
+                    adv_next=sum(centred(adv_t[d], best[d]) for d in range(D)) / D,
+                )
+            )
+        out.append(row)
+    return out
+
+
+def _hand_transition(data: TensorDict, gamma: float):
+    """``(G [b][i], alive [b][i], discount [b], weight [b])`` as Python scalars."""
+    G = [[g[0] for g in row] for row in data["next", "agents", "reward"].tolist()]
+    alive = [
+        [1.0 - float(t[0]) for t in row] for row in data["next", "agents", "terminated"].tolist()
+    ]
+    steps = data.get("steps_to_next_obs", None)
+    steps = [1] * len(G) if steps is None else [s[0] for s in steps.tolist()]
+    weight = data.get("priority_weight", None)
+    weight = [1.0] * len(G) if weight is None else weight.tolist()
+    return G, alive, [gamma**n for n in steps], weight
+
+
+@pytest.fixture
+def hand():
+    return SimpleNamespace(
+        agents=_hand_agents, transition=_hand_transition, elementwise=_elementwise
+    )

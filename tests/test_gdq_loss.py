@@ -19,70 +19,34 @@ EST_ONLINE = ([1.0, -0.5], 0.3)
 EST_TARGET = ([0.7, 0.2], -0.1)
 
 
-def _elementwise(x: float, loss_function: str) -> float:
-    if loss_function == "l2":
-        return x * x
-    return 0.5 * x * x if abs(x) < 1 else abs(x) - 0.5  # smooth_l1
-
-
-def _dueling(row: list[float], D: int, v_scale: float, a_scale) -> tuple[float, list[list[float]]]:
-    v = row[0] * v_scale
-    adv = [[row[1 + d * K + k] * a_scale[d][k] for k in range(K)] for d in range(D)]
-    return v, adv
-
-
-def _centred(adv_d: list[float], k: int) -> float:
-    return adv_d[k] - sum(adv_d) / len(adv_d)
-
-
-def reference(data: TensorDict, D: int, case: dict) -> dict:
+def reference(data: TensorDict, D: int, case: dict, hand) -> dict:
     """GDQ's losses and priorities, scalar by scalar, from the equations."""
-    obs = data["agents", "observation"].tolist()
-    nobs = data["next", "agents", "observation"].tolist()
-    act = data["agents", "action"].tolist()
-    G = data["next", "agents", "reward"].tolist()
-    term = data["next", "agents", "terminated"].tolist()
-    steps = data.get("steps_to_next_obs", None)
-    steps = [1] * B if steps is None else [s[0] for s in steps.tolist()]
-    weight = data.get("priority_weight", None)
-    weight = [1.0] * B if weight is None else weight.tolist()
-    online = (1.0, [[1.0] * K for _ in range(D)])
-    target = (2.0, TARGET_A_SCALE[:D]) if case["agent_target"] else online
+    target = (2.0, TARGET_A_SCALE[:D]) if case["agent_target"] else None
+    agents = hand.agents(data, D, K, target)
+    G, alive, disc, weight = hand.transition(data, GAMMA)
     w, lf = case["w"], case["loss_function"]
+    v_key = "v_next" if case["next_value_from"] == "target" else "v_next_online"
 
     agent_losses, global_losses, priorities, targets = [], [], [], []
-    for b in range(B):
-        q, y, v_now, v_next = [], [], [], []
-        for i in range(N):
-            v, adv = _dueling(obs[b][i], D, *online)
-            q.append([v + _centred(adv[d], act[b][i][d]) for d in range(D)])
-            v_now.append(v)
-            vn_on, adv_on = _dueling(nobs[b][i], D, *online)
-            vn_t, adv_t = _dueling(nobs[b][i], D, *target)
-            best = [max(range(K), key=lambda k, d=d: adv_on[d][k]) for d in range(D)]
-            mean_adv = sum(_centred(adv_t[d], best[d]) for d in range(D)) / D
-            v_next.append((vn_t if case["next_value_from"] == "target" else vn_on, mean_adv))
-        vg_next = (
-            sum(c * vn for c, (vn, _) in zip(EST_TARGET[0], v_next, strict=True)) + EST_TARGET[1]
-        )
-        disc = GAMMA ** steps[b]
-        for i in range(N):
-            vn, mean_adv = v_next[i]
-            alive = 1.0 - float(term[b][i][0])
-            y.append(G[b][i][0] + disc * alive * (w * vg_next + (1 - w) * vn + mean_adv))
-        tds = [y[i] - q[i][d] for i in range(N) for d in range(D)]
-        agent_losses.append(sum(_elementwise(t, lf) for t in tds) / (N * D))
+    for b, row in enumerate(agents):
+        vg_next = sum(c * a[v_key] for c, a in zip(EST_TARGET[0], row, strict=True)) + EST_TARGET[1]
+        y = [
+            G[b][i] + disc[b] * alive[b][i] * (w * vg_next + (1 - w) * a[v_key] + a["adv_next"])
+            for i, a in enumerate(row)
+        ]
+        tds = [y[i] - q for i, a in enumerate(row) for q in a["q"]]
+        agent_losses.append(sum(hand.elementwise(t, lf) for t in tds) / (N * D))
         abs_tds = [abs(t) for t in tds]
         priorities.append(
             max(abs_tds) if case["priority"] == "max" else sum(abs_tds) / len(abs_tds)
         )
         targets += y
-        alive = [1.0 - float(term[b][i][0]) for i in range(N)]
-        mask = {"survival": sum(alive) / N, "all": max(alive), "none": 1.0}[case["termination"]]
-        R = sum(G[b][i][0] for i in range(N))
-        R = R / N if case["team"] == "mean" else R
-        vg = sum(c * v for c, v in zip(EST_ONLINE[0], v_now, strict=True)) + EST_ONLINE[1]
-        global_losses.append(_elementwise(R + disc * mask * vg_next - vg, lf))
+        mask = {"survival": sum(alive[b]) / N, "all": max(alive[b]), "none": 1.0}[
+            case["termination"]
+        ]
+        R = sum(G[b]) / N if case["team"] == "mean" else sum(G[b])
+        vg = sum(c * a["v"] for c, a in zip(EST_ONLINE[0], row, strict=True)) + EST_ONLINE[1]
+        global_losses.append(hand.elementwise(R + disc[b] * mask * vg_next - vg, lf))
     wsum = sum(weight)
     return {
         "loss_agents": sum(wb * lb for wb, lb in zip(weight, agent_losses, strict=True)) / wsum,
@@ -164,7 +128,7 @@ CASES = {
 
 
 @pytest.mark.parametrize("name", list(CASES))
-def test_gdq_matches_hand_computation(name, stub_qnet, linear_mixer, make_batch):
+def test_gdq_matches_hand_computation(name, stub_qnet, linear_mixer, make_batch, hand):
     case = {**BASE, **CASES[name]}
     D = case.pop("D")
     if case["next_value_from"] is None:
@@ -174,7 +138,7 @@ def test_gdq_matches_hand_computation(name, stub_qnet, linear_mixer, make_batch)
     data = make_batch(B, N, D, K, terminated=case["terminated"], steps=steps, weight=weight, seed=3)
     loss = _gdq(stub_qnet, linear_mixer, D, case)
     out = loss(data)
-    ref = reference(data, D, case)
+    ref = reference(data, D, case, hand)
     for key in ("loss_agents", "loss_global", "agent_target_mean"):
         assert out[key].item() == pytest.approx(ref[key], rel=1e-5, abs=1e-6), key
     torch.testing.assert_close(data["td_error"], torch.tensor(ref["td_error"]))

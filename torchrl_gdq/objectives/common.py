@@ -40,7 +40,7 @@ def _require(
     key = unravel_key(key)
     value = tensordict.get(key, None)
     if value is None:
-        raise KeyError(f"{owner}: the input has no {key!r}; expected a tensor of shape {expected}.")
+        raise KeyError(f"{owner}: the input has no {key!r} (expected: {expected}).")
     if shape is not None and tuple(value.shape) != tuple(shape):
         raise ValueError(
             f"{owner}: {key!r} has shape {tuple(value.shape)}; expected {expected} = {tuple(shape)}."
@@ -261,7 +261,7 @@ class BranchingQLossBase(LossModule):
         """``(V [*B, N, 1], A [*B, N, D, K], Q [*B, N, D, K])`` of the agent net under ``params``."""
         name, keys, net = type(self).__name__, self.tensor_keys, self.agent_network
         for key in net.in_keys:
-            _require(name, tensordict, key, None, "the agent network's input")
+            _require(name, tensordict, key, None, "an input of the agent network")
         td = run_module(net, params, tensordict.select(*net.in_keys))
         *agent_shape, branches = action.shape
         value = _require(name, td, keys.state_value, (*agent_shape, 1), "[*B, N, 1]")

@@ -8,7 +8,7 @@ from typing import Literal
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 
 from torchrl_gdq.objectives.common import (
     TEAM_REWARDS,
@@ -129,17 +129,25 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
         return [*super().in_keys, *extra, *[("next", k) for k in extra]]
 
     def _mix(
-        self, source: TensorDictBase, utility: torch.Tensor, params: TensorDictParams
+        self,
+        tensordict: TensorDictBase,
+        utility: torch.Tensor,
+        params: TensorDictParams,
+        *,
+        next_step: bool = False,
     ) -> torch.Tensor:
-        """``mixer(u, <other mixer inputs from source>)``: ``[*B, N, 1]`` -> ``[*B, 1]``."""
+        """``mixer(u, <its other inputs, from ("next", ...) if next_step>)``: ``[*B, N, 1]`` -> ``[*B, 1]``."""
         name, keys = type(self).__name__, self.tensor_keys
         others = [k for k in self.mixer_network.in_keys if k != keys.local_value]
+        prefix = ("next",) if next_step else ()
+        td = tensordict.empty()
         for key in others:
-            _require(name, source, key, None, "the mixer's input")
-        td = source.select(*others)
+            key = unravel_key(key)
+            full = unravel_key((*prefix, key))
+            td.set(key, _require(name, tensordict, full, None, "an input of the mixer network"))
         td.set(keys.local_value, utility)
         td = run_module(self.mixer_network, params, td)
-        return _require(name, td, keys.global_value, (*source.batch_size, 1), "[*B, 1]")
+        return _require(name, td, keys.global_value, (*tensordict.batch_size, 1), "[*B, 1]")
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Loss and diagnostics (a TensorDict with no batch size); writes ``"td_error"``."""
@@ -153,7 +161,7 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
         with torch.no_grad():
             next_utility = tr.nonterminal * (nxt.state_value + nxt.advantage)  # [*B, N, 1]
             next_tot = self._mix(
-                tensordict.get("next"), next_utility, self.target_mixer_network_params
+                tensordict, next_utility, self.target_mixer_network_params, next_step=True
             )
             alive = tr.nonterminal.amax(dim=-2)  # [*B, 1]
             target = team_reduce(tr.reward, self.team_reward) + tr.discount * alive * next_tot
