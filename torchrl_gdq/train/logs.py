@@ -116,9 +116,18 @@ def plot_learning_curve(rows: list[dict[str, float]], path: Path) -> None:
 
 
 _DIAGNOSTICS = (
-    ("value", ("loss/state_value", "loss/global_value", "loss/target_value")),
-    ("|td|", ("loss/td_abs", "loss/td_abs_global")),
-    ("loss", ("loss/loss_agents", "loss/loss_global")),
+    (
+        "values",
+        (
+            "loss/agent_value_mean",
+            "loss/global_value_mean",
+            "loss/next_global_value_mean",
+            "loss/agent_target_mean",
+            "loss/target_mean",
+        ),
+    ),
+    ("|td|", ("loss/agent_td_abs_mean", "loss/global_td_abs_mean", "loss/td_abs_mean")),
+    ("loss", ("loss/loss", "loss/loss_agents", "loss/loss_global")),
     ("terminal share", ("loss/terminal_fraction",)),
 )
 
