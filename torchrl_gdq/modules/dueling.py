@@ -81,6 +81,11 @@ class _DuelingAgentNet(nn.Module):
         if lstm_hidden_size is not None:
             self.lstm = MatmulLSTM(width, lstm_hidden_size, device=device)
             width = lstm_hidden_size
+        if not head_cells:
+            # Linear streams: V and the D advantage heads are one layer of 1 + D*K outputs.
+            self.streams = None
+            self.head = nn.Linear(width, 1 + action_branches * action_choices, device=device)
+            return
         # Per-stream hidden layers: stream 0 is the value, streams 1..D the advantages.
         streams: list[nn.Module] = []
         shared = True
@@ -95,18 +100,17 @@ class _DuelingAgentNet(nn.Module):
         self.streams = nn.Sequential(*streams)
         self.value = nn.Linear(width, 1, device=device)
         self.advantage = _GroupedLinear(
-            action_branches, width, action_choices, shared_input=shared, device=device
+            action_branches, width, action_choices, shared_input=False, device=device
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h = self.body(x)
         if self.lstm is not None:
             h = self.lstm(h)[1][0]  # hidden state after the last (newest) step
-        if len(self.streams):
-            z = self.streams(h)
-            value, advantage = self.value(z[..., 0, :]), self.advantage(z[..., 1:, :])
-        else:
-            value, advantage = self.value(h), self.advantage(h)
+        if self.streams is None:
+            return self.head(h)
+        z = self.streams(h)  # [*, 1 + D, width]
+        value, advantage = self.value(z[..., 0, :]), self.advantage(z[..., 1:, :])
         return torch.cat([value, advantage.flatten(-2)], dim=-1)
 
 
