@@ -202,3 +202,19 @@ def test_baseline_switches_are_checked():
         BranchingMixerDQNLoss(_real_net(), VDNMixer(3, device="cpu"))
     with pytest.raises(TypeError, match="agent_network"):
         BranchingDQNLoss(MultiAgentDuelingNet(6, 3, 2, K))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_baselines_on_cuda(make_batch):
+    qmix = TensorDictModule(
+        QMixer(state_shape=(S,), mixing_embed_dim=8, n_agents=3, device="cuda"),
+        in_keys=[LOCAL, "state"],
+        out_keys=["chosen_action_value"],
+    )
+    data = make_batch(8, 3, 2, K, obs_features=6, steps=torch.full((8, 1), 3))
+    data["state"], data["next", "state"] = torch.randn(8, S), torch.randn(8, S)
+    data = data.to("cuda")
+    for loss in (BranchingDQNLoss(_real_net()), BranchingMixerDQNLoss(_real_net(), qmix)):
+        loss = loss.to("cuda")
+        loss(data)["loss"].backward()
+        assert data["td_error"].device.type == "cuda"

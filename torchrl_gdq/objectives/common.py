@@ -100,6 +100,9 @@ class BranchingQLossBase(LossModule):
     class _AcceptedKeys:
         """Configurable keys (``set_keys(name=key)``); group-prefixed keys follow ``group``.
 
+        The observation keys are the agent network's own ``in_keys`` (read at the root and
+        under ``"next"``), as in torchrl's ``DQNLoss``.
+
         Attributes:
             state_value: agent network output ``V_i`` ``[*B, N, 1]``.
             advantage: agent network output ``A_i^d`` ``[*B, N, D, K]``.
@@ -263,7 +266,7 @@ class BranchingQLossBase(LossModule):
         for key in net.in_keys:
             _require(name, tensordict, key, None, "an input of the agent network")
         td = run_module(net, params, tensordict.select(*net.in_keys))
-        *agent_shape, branches = action.shape
+        agent_shape = action.shape[:-1]
         value = _require(name, td, keys.state_value, (*agent_shape, 1), "[*B, N, 1]")
         advantage = _require(name, td, keys.advantage, None, "[*B, N, D, K]")
         if tuple(advantage.shape[:-1]) != tuple(action.shape):
