@@ -1,0 +1,22 @@
+"""Environments: the multi-robot lidar navigation env, its maps, geometry and rendering."""
+
+from torchrl_gdq.envs.geometry import StaticScene
+from torchrl_gdq.envs.lidar import Lidar, lidar_angles
+from torchrl_gdq.envs.maps import Map, MapError
+from torchrl_gdq.envs.navigation import MultiRobotNavEnv, NestedResetMixin
+from torchrl_gdq.envs.render import render_env, render_frame, save_gif, save_png, save_rollout
+
+__all__ = [
+    "Lidar",
+    "Map",
+    "MapError",
+    "MultiRobotNavEnv",
+    "NestedResetMixin",
+    "StaticScene",
+    "lidar_angles",
+    "render_env",
+    "render_frame",
+    "save_gif",
+    "save_png",
+    "save_rollout",
+]

@@ -1,0 +1,296 @@
+"""Fast batched 2-D lidar: all rays of all robots of all envs in one pass.
+
+The scan is computed in each robot's own frame, in *inverse distance* form, with float
+arithmetic only (no boolean masks, no ``torch.where``: on CPU both cost 10-30x an arithmetic
+op), over chunks of environments small enough to stay in cache.
+
+For a ray of unit direction ``d`` from the robot centre (the origin of its frame):
+
+* a segment with end points ``p, q`` (robot frame) is hit at ``1/t = cross(d, q - p) / cross(p, q)``
+  when ``d`` lies in the cone spanned by ``p`` and ``q`` (``cross(p, d) >= 0`` and
+  ``cross(d, q) >= 0`` once ``p, q`` are ordered counter-clockwise). All three quantities are
+  linear in ``(cos phi, sin phi)`` of the ray angle, so one small matmul gives them for every ray.
+  A hit scores ``1/t``, a miss a negative number (``BIG * min(cone tests)``), and the nearest hit
+  is the largest score.
+* boxes contribute only their two faces that look at the robot (the other two can never be hit
+  first from outside), so a box costs two segments;
+* a circle of centre ``c`` and radius ``R`` is hit at ``1/t = (b + sqrt(b^2 - c2)) / c2`` with
+  ``b = d . c`` and ``c2 = |c|^2 - R^2`` when ``b^2 >= c2``; a robot never sees itself
+  (``c2 < 0`` gives a negative score), nor a circle it overlaps;
+* the room walls are hit at ``max(d_x / (x_max - x), d_x / (x_min - x))`` (and the same in y).
+
+The answers equal :mod:`torchrl_gdq.envs.geometry`'s exact ray functions for a robot centre in
+free space; in a collision state (centre inside an obstacle or another robot) the scan is
+still finite but not meaningful. ``tests/test_geometry.py`` checks the scan against a loop-based
+float64 reference.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from torchrl_gdq.envs.geometry import StaticScene
+
+__all__ = ["Lidar", "lidar_angles"]
+
+_BIG = 1e15
+_TINY = 1e-12
+
+
+def lidar_angles(n_rays: int = 33, fov_deg: float = 240.0) -> Tensor:
+    """Ray angles in radians relative to the heading, from ``+fov/2`` (left) to ``-fov/2``."""
+    half = math.radians(fov_deg) / 2
+    if n_rays == 1:
+        return torch.zeros(1, dtype=torch.float64)
+    return torch.linspace(half, -half, n_rays, dtype=torch.float64)
+
+
+def _signed_clamp(x: Tensor, tiny: float) -> Tensor:
+    """``x`` moved away from zero to at least ``tiny`` in magnitude, keeping its sign."""
+    return torch.copysign(x.abs().clamp_(min=tiny), x)
+
+
+class Lidar:
+    """Casts ``len(angles)`` rays per robot against a static scene and the other robots.
+
+    Args:
+        scene: the map's static geometry (on the device the scans run on).
+        angles: ``[K]`` ray angles (radians, relative to the heading).
+        robot_radius: radius of the robots as seen by the others' lidars.
+        max_range: rays that hit nothing (or hit beyond it) return ``max_range``.
+        chunk_elems: work-set size per chunk of robots (floats); ``None`` picks a
+            cache-sized chunk on CPU and no chunking on CUDA.
+        compile: run full-batch scans through ``torch.compile`` (one fused kernel instead of
+            about 30 torch ops per chunk: 2-3x faster on CPU; the first scan of each batch shape
+            compiles for 10-30 s and needs a C++ compiler). Scans of other shapes stay eager.
+    """
+
+    def __init__(
+        self,
+        scene: StaticScene,
+        angles: Tensor,
+        robot_radius: float,
+        max_range: float,
+        chunk_elems: int | None = None,
+        compile: bool = False,
+    ):
+        self.scene = scene
+        dev = scene.device
+        dtype = scene.bounds.dtype
+        self.angles = angles.to(device=dev, dtype=dtype)
+        a64 = angles.to(torch.float64)
+        self.basis = torch.stack((a64.cos(), a64.sin())).to(device=dev, dtype=dtype)  # [2,K]
+        self.robot_radius = float(robot_radius)
+        self.max_range = float(max_range)
+        self.n_rays = int(angles.numel())
+        if chunk_elems is None:
+            chunk_elems = 2**20 if dev.type == "cpu" else 2**28
+        self.chunk_elems = int(chunk_elems)
+        # robots whose per-segment set-up (robot-frame geometry) is computed at once: enough to
+        # amortise torch's per-op cost, small enough to stay in cache on CPU
+        self.setup_rows = 8192 if dev.type == "cpu" else 2**22
+        self._buffers: dict[str, Tensor] = {}
+        s = scene
+        self._n_seg = int(s.seg_a.shape[0]) + 2 * int(s.box_center.shape[0])
+        self._n_circ = int(s.circle_center.shape[0])
+        self._circ_r2 = s.circle_radius * s.circle_radius
+        # box half-extent vectors in the box frame
+        self._box_hx = s.box_half[:, 0]
+        self._box_hy = s.box_half[:, 1]
+        self.compile = bool(compile)
+        self._compiled = None
+        self._compiled_shapes: set[tuple[int, int]] = set()
+        self.max_compiled_shapes = 2
+
+    def rows_per_chunk(self, n_robots: int) -> int:
+        """Robots per chunk of the ray-expanded work (about ``chunk_elems`` floats each)."""
+        per_robot = self.n_rays * (3 * self._n_seg + 2 * (self._n_circ + n_robots))
+        return max(1, self.chunk_elems // max(per_robot, 1))
+
+    def scan(self, pos: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
+        """Ranges ``[B, N, K]`` for robots at ``pos`` ``[B, N, 2]`` with heading cos/sin ``[B, N]``."""
+        B, N = pos.shape[:2]
+        if self.compile and self._use_compiled(B, N):
+            return self._compiled(pos, cos, sin)
+        envs = max(1, self.setup_rows // N)
+        if envs >= B:
+            return self._scan(pos, cos, sin)
+        out = torch.empty(B, N, self.n_rays, dtype=pos.dtype, device=pos.device)
+        for b0 in range(0, B, envs):
+            b1 = min(B, b0 + envs)
+            out[b0:b1] = self._scan(pos[b0:b1], cos[b0:b1], sin[b0:b1])
+        return out
+
+    def _use_compiled(self, B: int, N: int) -> bool:
+        """Compiles for the first ``max_compiled_shapes`` batch shapes seen (the env's full
+        batch); other shapes (partial refreshes) run eagerly instead of recompiling."""
+        if (B, N) not in self._compiled_shapes:
+            if len(self._compiled_shapes) >= self.max_compiled_shapes:
+                return False
+            self._compiled_shapes.add((B, N))
+        if self._compiled is None:
+            self._compiled = torch.compile(self.dense_scan, dynamic=False)
+        return True
+
+    def dense_scan(self, pos: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
+        """The scan as one expression graph without chunks or scratch buffers (what
+        ``compile=True`` compiles; eager, it materialises every intermediate at once)."""
+        B, N = pos.shape[:2]
+        M = B * N
+        D = self.basis
+        c = cos.reshape(M, 1)
+        sn = sin.reshape(M, 1)
+        p = pos.reshape(M, 1, 2)
+        best = self._room(p, c, sn)
+        if self._n_seg:
+            w = self._segment_weights(p, c, sn)  # [M,3,S,2]
+            o = w[..., 0:1] * D[0] + w[..., 1:2] * D[1]  # [M,3,S,K]
+            score = torch.minimum(o[:, 0], torch.minimum(o[:, 1], o[:, 2])).amax(1)
+            best = torch.maximum(best, score)
+        w, inv_c2, r2 = self._circle_weights(pos, p, c, sn)
+        o = w[..., 0:1] * D[0] + w[..., 1:2] * D[1]  # [M,2,C,K]
+        b, h = o[:, 0], o[:, 1]
+        disc = r2 - h * h
+        inv = (disc.clamp(min=1e-30).sqrt() + b) * inv_c2
+        best = torch.maximum(best, torch.minimum(inv, disc * _BIG).amax(1))
+        return best.reciprocal().view(B, N, self.n_rays)
+
+    def _scan(self, pos: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
+        B, N = pos.shape[:2]
+        M = B * N
+        D = self.basis
+        c = cos.reshape(M, 1)
+        sn = sin.reshape(M, 1)
+        p = pos.reshape(M, 1, 2)
+        best = self._room(p, c, sn)  # [M,K] inverse distances
+        w_seg = self._segment_weights(p, c, sn) if self._n_seg else None  # [M,3,S,2]
+        w_circ, inv_c2, r2 = self._circle_weights(pos, p, c, sn)  # [M,2,C,2], [M,C,1], [C,1]
+        step = self.rows_per_chunk(N)
+        S = w_seg.shape[2] if w_seg is not None else 0
+        C = w_circ.shape[2]
+        K = self.n_rays
+        seg_buf = self._buffer("seg", min(step, M) * 3 * S * K, pos)
+        circ_buf = self._buffer("circ", min(step, M) * 2 * C * K, pos)
+        pen_buf = self._buffer("pen", min(step, M) * C * K, pos)
+        for m0 in range(0, M, step):
+            m1 = min(M, m0 + step)
+            rows = m1 - m0
+            view = best[m0:m1]
+            if S:
+                o = seg_buf[: rows * 3 * S * K].view(rows * 3 * S, K)
+                torch.mm(w_seg[m0:m1].view(-1, 2), D, out=o)
+                o = o.view(rows, 3, S, K)
+                cone = torch.minimum(o[:, 1], o[:, 2], out=o[:, 1])
+                score = torch.minimum(o[:, 0], cone, out=o[:, 0])
+                torch.maximum(view, score.amax(1), out=view)
+            o = circ_buf[: rows * 2 * C * K].view(rows * 2 * C, K)
+            torch.mm(w_circ[m0:m1].view(-1, 2), D, out=o)
+            o = o.view(rows, 2, C, K)
+            b, h = o[:, 0], o[:, 1]
+            disc = h.mul_(h).neg_().add_(r2)  # R^2 - h^2, in place of h
+            pen = torch.mul(disc, _BIG, out=pen_buf[: rows * C * K].view(rows, C, K))
+            # sqrt(0) takes a slow path on CPU: clamp to a tiny positive value instead
+            inv = disc.clamp_(min=1e-30).sqrt_().add_(b).mul_(inv_c2[m0:m1])
+            score = torch.minimum(inv, pen, out=inv)
+            torch.maximum(view, score.amax(1), out=view)
+        return best.reciprocal_().view(B, N, self.n_rays)
+
+    def _buffer(self, name: str, numel: int, like: Tensor) -> Tensor:
+        """A scratch buffer kept between calls (fresh large allocations page-fault on CPU)."""
+        buf = self._buffers.get(name)
+        if (
+            buf is None
+            or buf.numel() < numel
+            or buf.dtype != like.dtype
+            or buf.device != like.device
+        ):
+            buf = torch.empty(numel, dtype=like.dtype, device=like.device)
+            self._buffers[name] = buf
+        return buf
+
+    # ----------------------------------------------------------------------------------------
+    def _room(self, p: Tensor, c: Tensor, sn: Tensor) -> Tensor:
+        """Inverse distance to the room walls ``[M, K]``, floored at ``1 / max_range``."""
+        s, D = self.scene, self.basis
+        px, py = p[..., 0], p[..., 1]
+        dx = c * D[0] - sn * D[1]  # world-frame ray directions
+        dy = sn * D[0] + c * D[1]
+        lo_x = (s.bounds[0] - px).clamp_(max=-_TINY).reciprocal_()
+        hi_x = (s.bounds[2] - px).clamp_(min=_TINY).reciprocal_()
+        lo_y = (s.bounds[1] - py).clamp_(max=-_TINY).reciprocal_()
+        hi_y = (s.bounds[3] - py).clamp_(min=_TINY).reciprocal_()
+        best = torch.maximum(dx * hi_x, dx * lo_x)
+        best = torch.maximum(best, torch.maximum(dy * hi_y, dy * lo_y), out=best)
+        return best.clamp_(min=1.0 / self.max_range)
+
+    def _segment_weights(self, p: Tensor, c: Tensor, sn: Tensor) -> Tensor:
+        """Per robot and segment, the coefficients on ``(cos phi, sin phi)`` of the inverse
+        distance and of the two cone tests: ``[M, 3, S, 2]``."""
+        s = self.scene
+        M = p.shape[0]
+        ra_parts, rb_parts = [], []
+        if s.seg_a.shape[0]:
+            ra_parts.append(self._to_frame(s.seg_a - p, c, sn))
+            rb_parts.append(self._to_frame(s.seg_b - p, c, sn))
+        if s.box_center.shape[0]:
+            bc = self._to_frame(s.box_center - p, c, sn)  # [M,Q,2] box centres, robot frame
+            # box axes in the robot frame: angle (psi - theta)
+            cr = s.box_cos * c + s.box_sin * sn
+            sr = s.box_sin * c - s.box_cos * sn
+            ux, uy = cr * self._box_hx, sr * self._box_hx  # half x-axis
+            vx, vy = -sr * self._box_hy, cr * self._box_hy  # half y-axis
+            bx, by = bc[..., 0], bc[..., 1]
+            # the robot sits at -R^T bc in the box frame: keep the two faces that look at it
+            sx = torch.copysign(torch.ones_like(bx), -(bx * cr + by * sr))
+            sy = torch.copysign(torch.ones_like(bx), bx * sr - by * cr)
+            fx, fy = bx + sx * ux, by + sx * uy  # centre of the facing x-face
+            gx, gy = bx + sy * vx, by + sy * vy  # centre of the facing y-face
+            ra_parts.append(torch.stack((fx - vx, fy - vy, gx - ux, gy - uy), -1).view(M, -1, 2))
+            rb_parts.append(torch.stack((fx + vx, fy + vy, gx + ux, gy + uy), -1).view(M, -1, 2))
+        ra = torch.cat(ra_parts, 1) if len(ra_parts) > 1 else ra_parts[0]
+        rb = torch.cat(rb_parts, 1) if len(rb_parts) > 1 else rb_parts[0]
+        ax, ay, qx, qy = ra[..., 0], ra[..., 1], rb[..., 0], rb[..., 1]
+        crs = ax * qy - ay * qx
+        sg = torch.copysign(torch.full_like(crs, _BIG), crs)
+        inv_crs = _signed_clamp(crs, _TINY).reciprocal_()
+        # 1/t = cross(d, q - p) / cross(p, q); cone: cross(p, d) >= 0 and cross(d, q) >= 0
+        w = torch.stack(
+            (
+                (qy - ay) * inv_crs,
+                (ax - qx) * inv_crs,
+                -sg * ay,
+                sg * ax,
+                sg * qy,
+                -sg * qx,
+            ),
+            dim=0,
+        )  # [6,M,S]
+        return w.view(3, 2, M, -1).permute(2, 0, 3, 1).contiguous()  # [M,3,S,2]
+
+    def _circle_weights(self, pos: Tensor, p: Tensor, c: Tensor, sn: Tensor):
+        """Coefficients of ``b = d . c`` and ``h = cross(d, c)`` per robot and circle
+        (static circles, then the env's robots): ``[M, 2, C, 2]``; ``1/c2`` ``[M, C, 1]``;
+        the radii squared ``[C, 1]``."""
+        s = self.scene
+        B, N = pos.shape[:2]
+        M = B * N
+        rob = pos.unsqueeze(1).expand(B, N, N, 2).reshape(M, N, 2)  # each robot sees its env
+        centers = torch.cat((s.circle_center.expand(M, -1, 2), rob), 1) if self._n_circ else rob
+        rel = self._to_frame(centers - p, c, sn)  # [M,C,2]
+        r2 = self._circ_r2.new_full((N,), self.robot_radius**2)
+        if self._n_circ:
+            r2 = torch.cat((self._circ_r2, r2))
+        c2 = (rel * rel).sum(-1) - r2
+        inv_c2 = _signed_clamp(c2, _TINY).reciprocal_().unsqueeze(-1)
+        rx, ry = rel[..., 0], rel[..., 1]
+        w = torch.stack((torch.stack((rx, ry), -1), torch.stack((ry, -rx), -1)), 1)  # [M,2,C,2]
+        return w, inv_c2, r2.unsqueeze(-1)
+
+    @staticmethod
+    def _to_frame(rel: Tensor, c: Tensor, s: Tensor) -> Tensor:
+        """World-frame offsets ``[M, X, 2]`` into the robot frames (cos/sin ``[M, 1]``)."""
+        x, y = rel[..., 0], rel[..., 1]
+        return torch.stack((c * x + s * y, c * y - s * x), dim=-1)
