@@ -88,10 +88,12 @@ def test_resume_is_bit_exact(tmp_path):
     assert a.keys() == b.keys()
     for k in a:
         assert torch.equal(a[k], b[k]), k
-    drop = {"time_s", "fps"}
-    rows_a = [{k: v for k, v in r.items() if k not in drop} for r in straight.history]
-    rows_b = [{k: v for k, v in r.items() if k not in drop} for r in resumed.history]
-    assert rows_a == rows_b
+    drop = {"time_s", "fps"}  # wall-clock
+
+    def rows(trainer):  # NaN (no epoch ended yet) compares equal to NaN
+        return [{k: repr(v) for k, v in r.items() if k not in drop} for r in trainer.history]
+
+    assert len(straight.history) == 4 and rows(straight) == rows(resumed)
     sample_a = straight.buffer.sampler._sum_tree.query(0, len(straight.buffer))
     sample_b = resumed.buffer.sampler._sum_tree.query(0, len(resumed.buffer))
     assert sample_a == sample_b

@@ -62,7 +62,7 @@ def make_env(cfg: TrainConfig, train: bool = True) -> EnvBase:
             map=e.map if train else cfg.eval.map,
             epoch_timeout=e.epoch_timeout,
             horizon=e.horizon,
-            history=e.history,
+            history=e.history or None,
             lidar_noise=e.lidar_noise,
             seed=seed,
             device=cfg.device,
@@ -221,14 +221,14 @@ def write_gif(cfg: TrainConfig, policy: TensorDictSequential, path: Path, steps:
     """An animated GIF of one greedy evaluation rollout (first env), navigation only."""
     if cfg.env.name != "navigation":
         return
-    from torchrl_gdq.envs import MultiRobotNavEnv, save_rollout_gif
+    from torchrl_gdq.envs import MultiRobotNavEnv, save_rollout
 
     env = MultiRobotNavEnv(
         num_envs=1,
         n_robots=cfg.env.n_robots,
         map=cfg.eval.map,
-        history=cfg.env.history,
+        history=cfg.env.history or None,
         seed=cfg.eval.seed,
         device=cfg.device,
     )
-    save_rollout_gif(env, policy, path, steps=steps)
+    save_rollout(env, path, steps=steps, policy=policy, every=2)
