@@ -97,9 +97,26 @@ class Lidar:
         self._n_seg = int(s.seg_a.shape[0]) + 2 * int(s.box_center.shape[0])
         self._n_circ = int(s.circle_center.shape[0])
         self._circ_r2 = s.circle_radius * s.circle_radius
-        # box half-extent vectors in the box frame
-        self._box_hx = s.box_half[:, 0]
-        self._box_hy = s.box_half[:, 1]
+        f = dict(device=dev, dtype=dtype)
+        self._big = torch.tensor(_BIG, **f)
+        # room walls xmax, xmin, ymax, ymin: distance h = offset + p @ gain; signs of R^T n
+        x0, y0, x1, y1 = s.bounds.unbind()
+        self._wall_offset = torch.stack((x1, -x0, y1, -y0)).unsqueeze(0)
+        self._wall_gain = torch.tensor([[-1.0, 1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 1.0]], **f)
+        self._wall_sign = torch.tensor([1.0, -1.0], **f).view(1, 1, 2, 1)
+        # thin segments as [S, 2 ends, 2]; boxes: centres, axes, half-axis vectors
+        self._seg_ab = torch.stack((s.seg_a, s.seg_b), 1) if s.seg_a.shape[0] else None
+        if s.box_center.shape[0]:
+            xa = torch.stack((s.box_cos, s.box_sin), -1)
+            ya = torch.stack((-s.box_sin, s.box_cos), -1)
+            u = xa * s.box_half[:, :1]
+            v = ya * s.box_half[:, 1:]
+            self._box_c = s.box_center
+            self._box_axes = torch.stack((xa, ya), 1)  # [Q,2,2]
+            self._box_uv = torch.stack((u, v), 1)  # offset of the x-face / y-face centre
+            self._box_vu = torch.stack((v, u), 1)  # half extent along that face
+        else:
+            self._box_c = None
         self.compile = bool(compile)
         self._compiled = None
         self._compiled_shapes: set[tuple[int, int]] = set()
@@ -213,62 +230,53 @@ class Lidar:
 
     # ----------------------------------------------------------------------------------------
     def _room(self, p: Tensor, c: Tensor, sn: Tensor) -> Tensor:
-        """Inverse distance to the room walls ``[M, K]``, floored at ``1 / max_range``."""
-        s, D = self.scene, self.basis
-        px, py = p[..., 0], p[..., 1]
-        dx = c * D[0] - sn * D[1]  # world-frame ray directions
-        dy = sn * D[0] + c * D[1]
-        lo_x = (s.bounds[0] - px).clamp_(max=-_TINY).reciprocal_()
-        hi_x = (s.bounds[2] - px).clamp_(min=_TINY).reciprocal_()
-        lo_y = (s.bounds[1] - py).clamp_(max=-_TINY).reciprocal_()
-        hi_y = (s.bounds[3] - py).clamp_(min=_TINY).reciprocal_()
-        best = torch.maximum(dx * hi_x, dx * lo_x)
-        best = torch.maximum(best, torch.maximum(dy * hi_y, dy * lo_y), out=best)
+        """Inverse distance to the room walls ``[M, K]``, floored at ``1 / max_range``.
+
+        Wall ``j`` with outward normal ``n_j`` at distance ``h_j`` is hit at
+        ``1/t = (d . n_j) / h_j``: linear in the robot-frame ray ``(cos phi, sin phi)`` with
+        coefficients ``R^T n_j / h_j``; the nearest wall has the largest value.
+        """
+        M = p.shape[0]
+        # distances to the walls xmax, xmin, ymax, ymin (clamped: a robot is never on a wall)
+        h = (
+            torch.addmm(self._wall_offset, p.view(M, 2), self._wall_gain)
+            .clamp_(min=_TINY)
+            .reciprocal_()
+        )
+        cs = torch.cat((c, -sn, sn, c), 1).view(M, 2, 1, 2)  # R^T (1, 0) and R^T (0, 1)
+        w = (cs * self._wall_sign).mul_(h.view(M, 2, 2, 1))  # [M, axis, +/-, 2]
+        best = torch.mm(w.view(M * 4, 2), self.basis).view(M, 4, -1).amax(1)
         return best.clamp_(min=1.0 / self.max_range)
 
     def _segment_weights(self, p: Tensor, c: Tensor, sn: Tensor) -> Tensor:
         """Per robot and segment, the coefficients on ``(cos phi, sin phi)`` of the inverse
         distance and of the two cone tests: ``[M, 3, S, 2]``."""
-        s = self.scene
         M = p.shape[0]
-        ra_parts, rb_parts = [], []
-        if s.seg_a.shape[0]:
-            ra_parts.append(self._to_frame(s.seg_a - p, c, sn))
-            rb_parts.append(self._to_frame(s.seg_b - p, c, sn))
-        if s.box_center.shape[0]:
-            bc = self._to_frame(s.box_center - p, c, sn)  # [M,Q,2] box centres, robot frame
-            # box axes in the robot frame: angle (psi - theta)
-            cr = s.box_cos * c + s.box_sin * sn
-            sr = s.box_sin * c - s.box_cos * sn
-            ux, uy = cr * self._box_hx, sr * self._box_hx  # half x-axis
-            vx, vy = -sr * self._box_hy, cr * self._box_hy  # half y-axis
-            bx, by = bc[..., 0], bc[..., 1]
-            # the robot sits at -R^T bc in the box frame: keep the two faces that look at it
-            sx = torch.copysign(torch.ones_like(bx), -(bx * cr + by * sr))
-            sy = torch.copysign(torch.ones_like(bx), bx * sr - by * cr)
-            fx, fy = bx + sx * ux, by + sx * uy  # centre of the facing x-face
-            gx, gy = bx + sy * vx, by + sy * vy  # centre of the facing y-face
-            ra_parts.append(torch.stack((fx - vx, fy - vy, gx - ux, gy - uy), -1).view(M, -1, 2))
-            rb_parts.append(torch.stack((fx + vx, fy + vy, gx + ux, gy + uy), -1).view(M, -1, 2))
-        ra = torch.cat(ra_parts, 1) if len(ra_parts) > 1 else ra_parts[0]
-        rb = torch.cat(rb_parts, 1) if len(rb_parts) > 1 else rb_parts[0]
-        ax, ay, qx, qy = ra[..., 0], ra[..., 1], rb[..., 0], rb[..., 1]
+        parts = []
+        if self._seg_ab is not None:
+            parts.append(self._seg_ab - p.unsqueeze(1))  # [M,S,2,2] end points, robot-relative
+        if self._box_c is not None:
+            rel = self._box_c - p  # [M,Q,2] box centres, robot-relative
+            # keep the two faces that look at the robot: side = -sign(rel . axis)
+            side = -torch.sign((rel.unsqueeze(2) * self._box_axes).sum(-1))  # [M,Q,2]
+            mid = rel.unsqueeze(2) + side.unsqueeze(-1) * self._box_uv  # face centres [M,Q,2,2]
+            parts.append(torch.stack((mid - self._box_vu, mid + self._box_vu), 3).view(M, -1, 2, 2))
+        ends = torch.cat(parts, 1) if len(parts) > 1 else parts[0]  # [M,S,2,2] world axes
+        # into the robot frame: x' = c x + s y, y' = c y - s x
+        cc, ss = c.view(M, 1, 1), sn.view(M, 1, 1)
+        ex, ey = ends[..., 0], ends[..., 1]
+        fx = ex * cc + ey * ss
+        fy = ey * cc - ex * ss
+        ax, qx = fx[..., 0], fx[..., 1]
+        ay, qy = fy[..., 0], fy[..., 1]
         crs = ax * qy - ay * qx
-        sg = torch.copysign(torch.full_like(crs, _BIG), crs)
+        sg = torch.copysign(self._big, crs)
         inv_crs = _signed_clamp(crs, _TINY).reciprocal_()
         # 1/t = cross(d, q - p) / cross(p, q); cone: cross(p, d) >= 0 and cross(d, q) >= 0
         w = torch.stack(
-            (
-                (qy - ay) * inv_crs,
-                (ax - qx) * inv_crs,
-                -sg * ay,
-                sg * ax,
-                sg * qy,
-                -sg * qx,
-            ),
-            dim=0,
-        )  # [6,M,S]
-        return w.view(3, 2, M, -1).permute(2, 0, 3, 1).contiguous()  # [M,3,S,2]
+            ((qy - ay) * inv_crs, (ax - qx) * inv_crs, -sg * ay, sg * ax, sg * qy, -sg * qx), dim=-1
+        )  # [M,S,6]
+        return w.view(M, -1, 3, 2).transpose(1, 2).contiguous()  # [M,3,S,2]
 
     def _circle_weights(self, pos: Tensor, p: Tensor, c: Tensor, sn: Tensor):
         """Coefficients of ``b = d . c`` and ``h = cross(d, c)`` per robot and circle

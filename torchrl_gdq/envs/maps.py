@@ -286,7 +286,9 @@ class Map:
         """A built-in map: ``"train"`` (boxes and wall stubs) or ``"test"`` (pillars and posts)."""
         if name not in BUILTIN_MAPS:
             raise MapError(f"unknown built-in map {name!r}; built-in maps: {sorted(BUILTIN_MAPS)}")
-        return cls.from_dict(BUILTIN_MAPS[name])
+        if name not in _BUILTIN_CACHE:  # maps are immutable: build (and check) each once
+            _BUILTIN_CACHE[name] = cls.from_dict(BUILTIN_MAPS[name])
+        return _BUILTIN_CACHE[name]
 
     @classmethod
     def coerce(cls, value: Map | str | Path | Mapping[str, Any]) -> Map:
@@ -402,11 +404,7 @@ class Map:
                 f"robots there would overlap (need >= {2 * robot_radius} m)"
             )
         # room for goals: a grid of candidate goal positions
-        h = 0.05
-        xs = torch.arange(x0 + h / 2, x1, h, dtype=torch.float64)
-        ys = torch.arange(y0 + h / 2, y1, h, dtype=torch.float64)
-        grid = torch.cartesian_prod(xs, ys)
-        free = grid[self.element_clearances(grid).amin(-1) >= goal_clearance]
+        free = self._free_grid(goal_clearance)
         lo, hi = goal_distance
         if free.shape[0]:
             dist = torch.cdist(pts, free)
@@ -427,6 +425,21 @@ class Map:
             )
         self._checked[key] = True
         return self
+
+    def _free_grid(self, clearance: float) -> torch.Tensor:
+        """Grid points (5 cm apart) with at least ``clearance`` from every obstacle (cached)."""
+        key = ("free", clearance)
+        if key not in self._checked:
+            self._checked[key] = _free_grid_points(self, clearance)
+        return self._checked[key]
+
+
+def _free_grid_points(m: Map, clearance: float, h: float = 0.05) -> torch.Tensor:
+    x0, y0, x1, y1 = m.bounds
+    xs = torch.arange(x0 + h / 2, x1, h, dtype=torch.float64)
+    ys = torch.arange(y0 + h / 2, y1, h, dtype=torch.float64)
+    grid = torch.cartesian_prod(xs, ys)
+    return grid[m.element_clearances(grid).amin(-1) >= clearance]
 
 
 def _greedy_packing(points: torch.Tensor, spacing: float, need: int) -> int:
@@ -491,6 +504,7 @@ def _start(v: Any, what: str) -> Start:
 # -------------------------------------------------------------------------------- built-ins
 
 _HALF = 2.35  # 4.7 m x 4.7 m room
+_BUILTIN_CACHE: dict[str, Map] = {}
 
 BUILTIN_MAPS: dict[str, dict[str, Any]] = {
     # Training room: a central box, four boxes around it and four wall stubs in a pinwheel.

@@ -579,6 +579,42 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
 
     _never_observed = True
 
+    def place(
+        self, pos: Tensor | None = None, theta: Tensor | None = None, goal: Tensor | None = None
+    ) -> TensorDictBase:
+        """Puts robots at given poses / goals (``[B, N, 2]``, ``[B, N]``, ``[B, N, 2]``; ``None``
+        keeps the current one) and starts a new epoch for every robot there (no collision
+        check: for tests and scripted evaluations). Returns the observation TensorDict."""
+        B, N = self.num_envs, self.n_robots
+        for name, v, shape in (
+            ("pos", pos, (B, N, 2)),
+            ("theta", theta, (B, N)),
+            ("goal", goal, (B, N, 2)),
+        ):
+            if v is not None:
+                v = torch.as_tensor(v, dtype=torch.float32, device=self.device)
+                if tuple(v.shape) != shape:
+                    raise ValueError(
+                        f"place(): {name} has shape {tuple(v.shape)}, expected {shape}"
+                    )
+                setattr(self, name, v.clone())
+        if theta is not None:
+            self.theta = wrap_angle(self.theta)
+        everyone = torch.ones(B, N, dtype=torch.bool, device=self.device)
+        self.epoch_start = torch.cat((self.pos, self.theta.unsqueeze(-1)), -1)
+        self.epoch_step = torch.zeros_like(self.epoch_step)
+        self.epoch_return = torch.zeros_like(self.epoch_return)
+        self.dist = (self.goal - self.pos).norm(dim=-1)
+        self.pending_respawn = torch.zeros_like(self.pending_respawn)
+        self._never_observed = False
+        self._resume_pending = False
+        self._refresh(everyone)
+        return self._output(reward=None, terminated=None, info=None, truncated=None)
+
+    def current(self) -> TensorDictBase:
+        """The observation TensorDict of the current state (what the last reset / step showed)."""
+        return self._output(reward=None, terminated=None, info=None, truncated=None)
+
     # ------------------------------------------------------------------------------ step
     def _decode(self, action: Tensor) -> tuple[Tensor, Tensor]:
         key = (self.group, "action")

@@ -225,7 +225,7 @@ def save_rollout(
     from torchrl.envs.utils import step_mdp
 
     path = Path(path)
-    td = env.reset() if reset else env._output(None, None, None, None)
+    td = env.reset() if reset else env.current()
     frames = [render_env(env, env_index, lidar=lidar, size=size)]
     for t in range(steps):
         if policy is None:
