@@ -18,7 +18,8 @@ class BranchGreedyModule(TensorDictModuleBase):
 
     Keyword Args:
         group: the agent group's name. Defaults to ``"agents"``.
-        advantage_key, action_key: override the keys.
+        advantage_key: overrides the input key ``(group, "advantage")``.
+        action_key: overrides the output key ``(group, "action")``.
 
     Examples:
         >>> from tensordict import TensorDict

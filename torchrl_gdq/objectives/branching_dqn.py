@@ -24,8 +24,13 @@ class BranchingDQNLoss(BranchingQLossBase):
         agent_network: the agents' :class:`~torchrl_gdq.modules.DuelingQModule`.
 
     Keyword Args:
-        gamma, agent_target, loss_function, priority_reduction, group,
-        use_prioritized_weights: as :class:`~torchrl_gdq.objectives.GDQLoss`.
+        gamma: discount. Defaults to ``0.99``.
+        agent_target: a target copy of the agent network evaluates ``Q'`` (double Q);
+            ``False`` uses the online net, detached. Defaults to ``True``.
+        loss_function: ``"l2"``, ``"smooth_l1"`` (or ``"l1"``). Defaults to ``"l2"``.
+        priority_reduction: ``"mean"`` or ``"max"`` of ``|td|`` over agents and branches.
+        group: the agent group's name. Defaults to ``"agents"``.
+        use_prioritized_weights: weight by ``priority_weight`` when present (``"auto"``).
 
     Examples:
         >>> import torch

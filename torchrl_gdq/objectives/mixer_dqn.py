@@ -47,9 +47,13 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
             torchrl's ``VDNMixer`` or ``QMixer``.
 
     Keyword Args:
+        gamma: discount. Defaults to ``0.99``.
+        agent_target: a target copy of the agent network evaluates ``u'`` (double Q);
+            ``False`` uses the online net, detached. Defaults to ``True``.
         team_reward: ``"sum"`` (default) or ``"mean"`` of the ``G_i``.
-        gamma, agent_target, loss_function, group, use_prioritized_weights: as
-            :class:`~torchrl_gdq.objectives.GDQLoss`.
+        loss_function: ``"l2"``, ``"smooth_l1"`` (or ``"l1"``). Defaults to ``"l2"``.
+        group: the agent group's name. Defaults to ``"agents"``.
+        use_prioritized_weights: weight by ``priority_weight`` when present (``"auto"``).
 
     Examples:
         >>> from torchrl.modules.models.multiagent import VDNMixer

@@ -49,7 +49,22 @@ _ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 
 def make_env(cfg: TrainConfig, train: bool = True) -> EnvBase:
     """The training env (``cfg.env.map``, seeded by ``cfg.seed``) or the evaluation env
-    (``cfg.eval.map``, seeded by ``cfg.eval.seed`` so every algorithm sees the same goals)."""
+    (``cfg.eval.map``, seeded by ``cfg.eval.seed`` so every algorithm sees the same goals).
+
+    Args:
+        cfg: the run's config (``env.name`` picks navigation or coop_nav).
+        train: the training env (``env.num_envs`` rooms) or the evaluation env
+            (``eval.num_envs`` rooms).
+
+    Examples:
+        >>> from torchrl_gdq.train import load_config
+        >>> cfg = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[32]"])
+        >>> env = make_env(cfg)
+        >>> env.batch_size, env.map.name
+        (torch.Size([2]), 'train')
+        >>> make_env(cfg, train=False).map.name
+        'test'
+    """
     e = cfg.env
     num_envs = e.num_envs if train else cfg.eval.num_envs
     seed = cfg.seed if train else cfg.eval.seed
@@ -92,7 +107,17 @@ def _action_shape(env: EnvBase) -> tuple[int, int]:
 
 
 def obs_keys(cfg: TrainConfig, env: EnvBase) -> list:
-    """The keys needed at ``s`` and ``s'`` by the networks and the loss."""
+    """The keys needed at ``s`` and ``s'`` by the networks and the loss.
+
+    Examples:
+        >>> from torchrl_gdq.train import load_config
+        >>> cfg = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[32]"])
+        >>> env = make_env(cfg)
+        >>> obs_keys(cfg, env)
+        [('agents', 'observation')]
+        >>> obs_keys(load_config(overrides=["algo=qmix"]), env)
+        [('agents', 'observation'), 'state']
+    """
     keys: list = [(GROUP, "observation_history" if cfg.model.core == "lstm" else "observation")]
     if cfg.algo.name == "qmix":
         keys.append("state")
@@ -100,6 +125,22 @@ def obs_keys(cfg: TrainConfig, env: EnvBase) -> list:
 
 
 def make_qnet(cfg: TrainConfig, env: EnvBase) -> DuelingQModule:
+    """The robots' :class:`~torchrl_gdq.modules.DuelingQModule` from ``cfg.model`` and the env's specs.
+
+    ``F``, ``D`` and ``K`` come from the env's observation and action specs; the core is an MLP
+    of ``model.num_cells`` (or, with ``model.core=lstm``, one ReLU layer then an LSTM of 64 over
+    ``("agents", "observation_history")``), each stream one hidden layer of
+    ``model.stream_cells``.
+
+    Examples:
+        >>> from torchrl_gdq.train import load_config
+        >>> cfg = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[32]"])
+        >>> env = make_env(cfg)
+        >>> qnet = make_qnet(cfg, env)
+        >>> td = qnet(env.reset())
+        >>> td["agents", "state_value"].shape, td["agents", "action_value"].shape
+        (torch.Size([2, 2, 1]), torch.Size([2, 2, 2, 5]))
+    """
     m = cfg.model
     branches, choices = _action_shape(env)
     obs_dim = env.full_observation_spec[GROUP, "observation"].shape[-1]
@@ -119,6 +160,16 @@ def make_qnet(cfg: TrainConfig, env: EnvBase) -> DuelingQModule:
 
 
 def make_explorer(cfg: TrainConfig, env: EnvBase) -> BranchEGreedyModule:
+    """Epsilon-greedy per robot and branch, annealed linearly over ``exploration.anneal_frames``.
+
+    Examples:
+        >>> from torchrl_gdq.train import load_config
+        >>> cfg = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[32]"])
+        >>> env = make_env(cfg)
+        >>> explorer = make_explorer(cfg, env)
+        >>> float(explorer.eps), explorer.annealing_num_steps
+        (1.0, 60000)
+    """
     x = cfg.exploration
     _, choices = _action_shape(env)
     return BranchEGreedyModule(
@@ -132,7 +183,23 @@ def make_explorer(cfg: TrainConfig, env: EnvBase) -> BranchEGreedyModule:
 
 
 def make_policy(qnet: DuelingQModule, explorer: BranchEGreedyModule | None) -> TensorDictSequential:
-    """``qnet -> greedy per branch [-> epsilon-greedy]``."""
+    """``qnet -> greedy per branch [-> epsilon-greedy]``.
+
+    Args:
+        qnet: the robots' Q-network.
+        explorer: exploration appended after the greedy choice (``None``: a greedy policy).
+
+    Returns:
+        a ``TensorDictSequential`` writing ``("agents", "action")`` int64 ``[*B, N, D]``.
+
+    Examples:
+        >>> from torchrl_gdq.train import load_config
+        >>> cfg = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[32]"])
+        >>> env = make_env(cfg)
+        >>> policy = make_policy(make_qnet(cfg, env), None)
+        >>> policy(env.reset())["agents", "action"].shape
+        torch.Size([2, 2, 2])
+    """
     modules = [qnet, BranchGreedyModule(group=GROUP)]
     if explorer is not None:
         modules.append(explorer)
@@ -140,7 +207,29 @@ def make_policy(qnet: DuelingQModule, explorer: BranchEGreedyModule | None) -> T
 
 
 def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
-    """The algorithm's loss module and its target-network updater."""
+    """The algorithm's loss module and its target-network updater.
+
+    ``gdq``: :class:`~torchrl_gdq.objectives.GDQLoss` with a
+    :class:`~torchrl_gdq.modules.GlobalValueMixer`; ``iql``:
+    :class:`~torchrl_gdq.objectives.BranchingDQNLoss`; ``vdn`` / ``qmix``:
+    :class:`~torchrl_gdq.objectives.BranchingMixerDQNLoss` over torchrl's ``VDNMixer`` /
+    ``QMixer`` (on the env's ``"state"``). The updater is torchrl's ``SoftUpdate`` (``algo.tau``)
+    or ``HardUpdate`` (``algo.hard_update_interval``) over every target network of the loss.
+
+    Returns:
+        ``(loss_module, target_updater)``.
+
+    Examples:
+        >>> from torchrl_gdq.train import load_config
+        >>> cfg = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[32]"])
+        >>> env = make_env(cfg)
+        >>> loss, updater = make_loss(cfg, make_qnet(cfg, env), env)
+        >>> type(loss).__name__, type(updater).__name__, loss.global_value_weight
+        ('GDQLoss', 'SoftUpdate', 1.0)
+        >>> qmix_cfg = load_config(overrides=["algo=qmix", "env.n_robots=2"])
+        >>> type(make_loss(qmix_cfg, make_qnet(qmix_cfg, env), env)[0]).__name__
+        'BranchingMixerDQNLoss'
+    """
     a = cfg.algo
     common = dict(gamma=a.gamma, loss_function=a.loss_function, agent_target=a.agent_target)
     if a.name == "gdq":
@@ -183,7 +272,25 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
 
 
 def make_replay(cfg: TrainConfig, generator: torch.Generator):
-    """Prioritized (or uniform) replay of n-step transitions on the CPU (or the run device)."""
+    """Prioritized (or uniform) replay of n-step transitions on the CPU (or the run device).
+
+    ``TensorDictPrioritizedReplayBuffer`` (``replay.alpha``, ``replay.beta_start``; the
+    ``Trainer`` anneals beta to ``replay.beta_end``) with ``priority_key="td_error"``, where
+    the losses write their priorities; ``replay.prioritized=false`` gives uniform sampling.
+
+    Args:
+        cfg: the run's config.
+        generator: the sampler's random generator (part of a checkpoint).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl_gdq.train import load_config
+        >>> buffer = make_replay(load_config(overrides=["replay.batch_size=4"]), torch.Generator())
+        >>> _ = buffer.extend(TensorDict({"x": torch.arange(10.0)}, [10]))
+        >>> sample = buffer.sample()
+        >>> sample["x"].shape, "priority_weight" in sample.keys()
+        (torch.Size([4]), True)
+    """
     r = cfg.replay
     device = "cpu" if cfg.device == "cpu" else cfg.device
     storage = LazyTensorStorage(r.capacity, device=device)
@@ -202,7 +309,22 @@ def make_replay(cfg: TrainConfig, generator: torch.Generator):
 
 
 def make_scheduler(cfg: TrainConfig, optimizer: torch.optim.Optimizer):
-    """Learning-rate schedule over the run's expected number of updates."""
+    """Learning-rate schedule over the run's expected number of updates.
+
+    ``optim.lr_schedule``: ``constant``, ``linear`` (to ``lr * lr_end_factor``) or ``cosine``,
+    over ``total_frames / frames_per_batch * updates_per_batch`` updates.
+
+    Examples:
+        >>> from torchrl_gdq.train import load_config
+        >>> cfg = load_config(overrides=["optim.lr_schedule=linear", "total_frames=1280",
+        ...                              "frames_per_batch=128", "optim.updates_per_batch=1"])
+        >>> opt = torch.optim.Adam([torch.zeros(1, requires_grad=True)], lr=cfg.optim.lr)
+        >>> sched = make_scheduler(cfg, opt)
+        >>> for _ in range(10):
+        ...     opt.step(); sched.step()
+        >>> round(opt.param_groups[0]["lr"] / cfg.optim.lr, 3)
+        0.1
+    """
     o = cfg.optim
     batches = max(1, cfg.total_frames // cfg.frames_per_batch)
     total = max(1, batches * o.updates_per_batch)
@@ -218,7 +340,21 @@ def make_scheduler(cfg: TrainConfig, optimizer: torch.optim.Optimizer):
 
 
 def write_gif(cfg: TrainConfig, policy: TensorDictSequential, path: Path, steps: int = 300) -> None:
-    """An animated GIF of one greedy evaluation rollout (first env), navigation only."""
+    """An animated GIF of one greedy evaluation rollout (first env), navigation only.
+
+    The rollout runs on ``cfg.eval.map`` with ``cfg.eval.seed`` (the ``eval.gif`` of a run);
+    every second step is a frame. Nothing is written for the particle tasks.
+
+    Examples:
+        >>> import tempfile, pathlib
+        >>> from torchrl_gdq.train import load_config
+        >>> cfg = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[32]"])
+        >>> env = make_env(cfg)
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "eval.gif"
+        >>> write_gif(cfg, make_policy(make_qnet(cfg, env), None), path, steps=4)
+        >>> path.stat().st_size > 0
+        True
+    """
     if cfg.env.name != "navigation":
         return
     from torchrl_gdq.envs import MultiRobotNavEnv, save_rollout

@@ -22,7 +22,15 @@ __all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "latest_chec
 
 
 class CheckpointError(RuntimeError):
-    """A checkpoint that is missing, truncated or corrupted."""
+    """A checkpoint that is missing, truncated or corrupted.
+
+    Examples:
+        >>> import tempfile
+        >>> load_checkpoint(tempfile.mkdtemp())  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        torchrl_gdq.train.checkpoint.CheckpointError: ... is not a checkpoint: it has no state.pt
+    """
 
 
 def save_checkpoint(
@@ -38,6 +46,18 @@ def save_checkpoint(
         name: checkpoint folder name, e.g. ``"ckpt-000100000"``.
         state: plain state (``weights_only``-loadable).
         write_buffer: called with the folder where the replay buffer must be dumped.
+
+    Returns:
+        the checkpoint folder ``run_dir/name``.
+
+    Examples:
+        >>> import tempfile
+        >>> run = tempfile.mkdtemp()
+        >>> path = save_checkpoint(run, "ckpt-0000000128", {"format": 1, "w": torch.ones(2)})
+        >>> sorted(p.name for p in path.iterdir())
+        ['COMPLETE', 'state.pt']
+        >>> latest_checkpoint(run).name
+        'ckpt-0000000128'
     """
     run_dir = Path(run_dir)
     final = run_dir / name
@@ -58,7 +78,19 @@ def save_checkpoint(
 
 
 def latest_checkpoint(run_dir: str | Path) -> Path:
-    """The folder named by ``run_dir/latest``."""
+    """The folder named by ``run_dir/latest``.
+
+    Raises:
+        CheckpointError: ``run_dir`` has no ``latest`` file.
+
+    Examples:
+        >>> import tempfile
+        >>> run = tempfile.mkdtemp()
+        >>> _ = save_checkpoint(run, "ckpt-1", {"format": 1})
+        >>> _ = save_checkpoint(run, "ckpt-2", {"format": 1})
+        >>> latest_checkpoint(run).name
+        'ckpt-2'
+    """
     run_dir = Path(run_dir)
     pointer = run_dir / "latest"
     if not pointer.is_file():
@@ -74,6 +106,14 @@ def load_checkpoint(path: str | Path) -> tuple[dict[str, Any], Path | None]:
 
     Raises:
         CheckpointError: the folder is incomplete, or ``state.pt`` is truncated or corrupted.
+
+    Examples:
+        >>> import tempfile
+        >>> run = tempfile.mkdtemp()
+        >>> _ = save_checkpoint(run, "ckpt-0000000128", {"format": 1, "w": torch.ones(2)})
+        >>> state, buffer_dir = load_checkpoint(run)  # the run folder: its latest checkpoint
+        >>> state["w"], buffer_dir
+        (tensor([1., 1.]), None)
     """
     path = Path(path)
     if (path / "latest").is_file():

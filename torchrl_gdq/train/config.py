@@ -31,7 +31,15 @@ __all__ = [
 
 
 class ConfigError(ValueError):
-    """A configuration key, type or value that cannot be used."""
+    """A configuration key, type or value that cannot be used; the message names it.
+
+    Examples:
+        >>> try:
+        ...     load_config(overrides=["algo=ppo"])
+        ... except ConfigError as err:
+        ...     print(err)
+        algo.name='ppo' is not allowed: expected one of ['gdq', 'qmix', 'vdn', 'iql']
+    """
 
 
 @dataclass
@@ -150,7 +158,22 @@ class CheckpointConfig:
 
 @dataclass
 class TrainConfig:
-    """The whole run. ``total_frames`` counts env steps of all robots' teams (one per env)."""
+    """The whole run. ``total_frames`` counts env steps of all robots' teams (one per env).
+
+    Sections (each a dataclass): ``env``, ``model``, ``algo``, ``replay``, ``optim``,
+    ``exploration``, ``eval``, ``logging``, ``checkpoint``; and the top-level ``seed``,
+    ``device``, ``total_frames``, ``time_budget_s``, ``frames_per_batch``, ``threads``. Ranges
+    are checked on construction and after every override.
+
+    Examples:
+        >>> cfg = TrainConfig()
+        >>> cfg.algo.name, cfg.env.n_robots, cfg.replay.batch_size
+        ('gdq', 4, 256)
+        >>> TrainConfig(frames_per_batch=100)
+        Traceback (most recent call last):
+        ...
+        torchrl_gdq.train.config.ConfigError: frames_per_batch=100 is not a multiple of env.num_envs=16: expected a multiple
+    """
 
     env: EnvConfig = field(default_factory=EnvConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -336,7 +359,16 @@ def _parse_value(text: str) -> Any:
 
 
 def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ()) -> TrainConfig:
-    """Build a config from nested ``data`` (e.g. a YAML file) and ``key=value`` overrides."""
+    """Build a config from nested ``data`` (e.g. a YAML file) and ``key=value`` overrides.
+
+    ``algo: qmix`` (a section set to a string) sets that section's ``name``. Override values
+    are parsed as YAML scalars or lists (``model.num_cells=[64,64]``).
+
+    Examples:
+        >>> cfg = config_from_dict({"algo": "vdn", "env": {"n_robots": 8}}, ["optim.lr=3e-4"])
+        >>> cfg.algo.name, cfg.env.n_robots, cfg.optim.lr
+        ('vdn', 8, 0.0003)
+    """
     cfg = TrainConfig()
     if not isinstance(data, dict):
         raise ConfigError(f"a config must be a mapping of keys, got {type(data).__name__}")
@@ -354,7 +386,21 @@ def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ())
 def load_config(
     path: str | Path | None = None, overrides: typing.Sequence[str] = ()
 ) -> TrainConfig:
-    """Load a YAML config (``safe_load``, never code) and apply ``key=value`` overrides."""
+    """Load a YAML config (``safe_load``, never code) and apply ``key=value`` overrides.
+
+    Args:
+        path: a YAML file of nested sections, or ``None`` for the defaults.
+        overrides: ``"section.key=value"`` strings, applied in order after the file.
+
+    Examples:
+        >>> cfg = load_config(overrides=["env.n_robots=2", "model.num_cells=[64, 64]"])
+        >>> cfg.env.n_robots, cfg.model.num_cells
+        (2, (64, 64))
+        >>> load_config(overrides=["env.robots=2"])
+        Traceback (most recent call last):
+        ...
+        torchrl_gdq.train.config.ConfigError: unknown config key 'env.robots': 'robots' is not in env (expected one of ['backend', 'epoch_timeout', 'history', 'horizon', 'lidar_noise', 'map', 'max_steps', 'n_robots', 'name', 'num_envs'])
+    """
     data: dict[str, Any] = {}
     if path is not None:
         path = Path(path)
@@ -365,7 +411,15 @@ def load_config(
 
 
 def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
-    """Plain nested dict (tuples as lists), the inverse of :func:`config_from_dict`."""
+    """Plain nested dict (tuples as lists), the inverse of :func:`config_from_dict`.
+
+    Examples:
+        >>> d = config_to_dict(TrainConfig())
+        >>> d["algo"]["name"], d["model"]["num_cells"]
+        ('gdq', [128, 128])
+        >>> config_from_dict(d) == TrainConfig()
+        True
+    """
 
     def plain(v: Any) -> Any:
         if isinstance(v, tuple):
@@ -378,5 +432,13 @@ def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
 
 
 def save_config(cfg: TrainConfig, path: str | Path) -> None:
-    """Write the resolved config as YAML."""
+    """Write the resolved config as YAML (what a run folder's ``config.yaml`` holds).
+
+    Examples:
+        >>> import tempfile, pathlib
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "config.yaml"
+        >>> save_config(load_config(overrides=["algo=iql"]), path)
+        >>> load_config(path).algo.name
+        'iql'
+    """
     Path(path).write_text(yaml.safe_dump(config_to_dict(cfg), sort_keys=False))

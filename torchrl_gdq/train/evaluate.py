@@ -20,11 +20,32 @@ def evaluate(
     """Roll ``policy`` for ``steps`` env steps (all envs at once) from a fresh reset.
 
     Crashed robots are respawned as in training (``step_and_maybe_reset``). Epochs still running
-    at the end are not counted.
+    at the end are not counted. Pass a greedy policy (``make_policy(qnet, None)``): an
+    exploration module in it would still explore.
+
+    Args:
+        env: a batched env with the ``docs/keys.md`` layout (``MultiRobotNavEnv`` or
+            ``make_coop_nav_env(...)``).
+        policy: reads the observation, writes ``("agents", "action")``.
+        steps: env steps per env.
+        task: ``"navigation"`` or ``"coop_nav"``: which metrics to compute.
 
     Returns:
         navigation: ``epochs``, ``success`` %, ``collision`` %, ``timeout`` %, mean epoch
-        ``reward``, mean epoch length ``steps``; coop_nav: the Fig. 3 metrics.
+        ``reward``, mean epoch length ``steps`` (``nan`` when no epoch ended); coop_nav: the
+        Fig. 3 metrics of :class:`~torchrl_gdq.envs.particle.CoopNavMetrics`.
+
+    Examples:
+        >>> from torchrl_gdq.envs import MultiRobotNavEnv
+        >>> from torchrl_gdq.train import builders, load_config
+        >>> cfg = load_config(overrides=["env.n_robots=2", "model.num_cells=[32]"])
+        >>> env = MultiRobotNavEnv(num_envs=2, n_robots=2, map="test", epoch_timeout=20, seed=0)
+        >>> policy = builders.make_policy(builders.make_qnet(cfg, env), None)  # untrained, greedy
+        >>> result = evaluate(env, policy, steps=50)
+        >>> sorted(result)
+        ['collision', 'epochs', 'reward', 'steps', 'success', 'timeout']
+        >>> result["epochs"] > 0 and result["success"] + result["collision"] + result["timeout"]
+        100.0
     """
     rollout = env.rollout(steps, policy, break_when_any_done=False)
     if task == "navigation":
@@ -35,8 +56,36 @@ def evaluate(
 def load_policy(checkpoint: str | Path, device: str | None = None):
     """The greedy policy saved in ``checkpoint`` (a checkpoint folder or a run folder).
 
+    Args:
+        checkpoint: a ``ckpt-*`` folder, or a run folder (its ``latest`` checkpoint).
+        device: where to load it (``None``: the run's ``device``).
+
     Returns:
-        ``(cfg, policy)``: the run's config and ``qnet -> greedy per branch``.
+        ``(cfg, policy)``: the run's config and ``qnet -> greedy per branch``, a
+        ``TensorDictSequential`` reading ``("agents", "observation")`` ``[*B, N, F]`` and writing
+        ``("agents", "action")`` int64 ``[*B, N, D]``.
+
+    Examples:
+        A checkpoint only needs the config and the loss module's weights (a ``Trainer`` writes
+        them with everything else needed to resume):
+
+        >>> import tempfile
+        >>> from tensordict import TensorDict
+        >>> from torchrl_gdq.train import builders, load_config
+        >>> from torchrl_gdq.train.checkpoint import save_checkpoint
+        >>> from torchrl_gdq.train.config import config_to_dict
+        >>> cfg = load_config(overrides=["env.n_robots=2", "eval.num_envs=1", "model.num_cells=[32]"])
+        >>> env = builders.make_env(cfg, train=False)
+        >>> loss, _ = builders.make_loss(cfg, builders.make_qnet(cfg, env), env)
+        >>> run = tempfile.mkdtemp()
+        >>> state = {"format": 1, "config": config_to_dict(cfg), "loss_module": loss.state_dict()}
+        >>> _ = save_checkpoint(run, "ckpt-0000000000", state)
+        >>> cfg2, policy = load_policy(run)
+        >>> obs = TensorDict({("agents", "observation"): torch.zeros(3, 2, 35)}, [3])
+        >>> policy(obs)["agents", "action"].shape
+        torch.Size([3, 2, 2])
+        >>> evaluate_checkpoint(run, map="test", steps=20, num_envs=1)["epochs"] >= 0
+        True
     """
     from torchrl_gdq.train import builders
     from torchrl_gdq.train.checkpoint import load_checkpoint
@@ -60,7 +109,27 @@ def evaluate_checkpoint(
     seed: int = 12345,
     device: str | None = None,
 ) -> dict[str, float]:
-    """Greedy evaluation of a saved run on ``map`` (the unseen ``test`` map by default)."""
+    """Greedy evaluation of a saved run on ``map`` (the unseen ``test`` map by default).
+
+    What ``torchrl-gdq eval RUN --map test`` runs; the env is the run's own (robots, epoch
+    timeout, history) on ``map``, seeded with ``seed`` so every run sees the same goals.
+
+    Args:
+        checkpoint: a ``ckpt-*`` folder, or a run folder (its ``latest`` checkpoint).
+        map: a built-in map name or a ``.json`` / ``.yaml`` map file.
+        steps: env steps per env.
+        num_envs: rooms evaluated side by side.
+        seed: the evaluation env's seed.
+        device: where to run (``None``: the run's ``device``).
+
+    Returns:
+        the metrics of :func:`evaluate`.
+
+    Examples:
+        See :func:`load_policy` for a checkpoint made by hand; on a trained run::
+
+            evaluate_checkpoint("runs/gdq-n4-120000", map="test", steps=2000)
+    """
     from torchrl_gdq.train import builders
     from torchrl_gdq.train.config import config_from_dict, config_to_dict
 
