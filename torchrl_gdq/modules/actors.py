@@ -42,6 +42,7 @@ class BranchGreedyModule(TensorDictModuleBase):
         super().__init__()
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write the per-branch argmax of the advantage ``[*B, N, D]`` (in place)."""
         tensordict.set(self.action_key, tensordict.get(self.advantage_key).argmax(dim=-1))
         return tensordict
 
@@ -129,6 +130,7 @@ class BranchEGreedyModule(TensorDictModuleBase):
         self._eps.copy_(torch.maximum(self._eps - decay, self.eps_end))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Replace each branch action by a uniform one with probability ``eps`` (in place)."""
         if exploration_type() not in (ExplorationType.RANDOM, None):
             return tensordict
         action = tensordict.get(self.action_key)

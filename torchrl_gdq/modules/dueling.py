@@ -232,6 +232,7 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
         return inputs
 
     def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(V [*B, N, 1], A [*B, N, D, K], Q [*B, N, D, K])`` from ``[*B, N, F]`` (``[*B, N, W, F]``)."""
         out = super().forward(observation)
         value, advantage = out.split([1, out.shape[-1] - 1], dim=-1)
         advantage = advantage.unflatten(-1, (self.action_branches, self.action_choices))

@@ -59,6 +59,7 @@ class MatmulLSTM(nn.Module):
     def forward(
         self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None = None
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """Outputs ``[*B, T, H]`` and the final ``(h, c)`` from ``x`` ``[*B, T, F]`` and ``state``."""
         if state is None:
             h = c = x.new_zeros(*x.shape[:-2], self.hidden_size)
         else:

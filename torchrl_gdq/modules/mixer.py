@@ -61,4 +61,8 @@ class GlobalValueMixer(Mixer):
         self.net = nn.Sequential(*layers)
 
     def mix(self, chosen_action_value: torch.Tensor, state: torch.Tensor | None) -> torch.Tensor:
+        """``f_c``: the agents' state values ``[*B, N, 1]`` -> ``[*B, 1]`` (``state`` is unused).
+
+        The argument keeps torchrl's ``Mixer.mix`` name; here it holds the ``V_i``.
+        """
         return self.net(chosen_action_value.squeeze(-1))

@@ -49,17 +49,39 @@ def _require(
 
 
 def team_reduce(x: torch.Tensor, how: str) -> torch.Tensor:
-    """Mean or sum over the agent dimension: ``[*B, N, 1]`` -> ``[*B, 1]``."""
+    """Mean or sum over the agent dimension: ``[*B, N, 1]`` -> ``[*B, 1]``.
+
+    Examples:
+        >>> r = torch.tensor([[[1.0], [-1.0], [3.0]]])  # [1, 3, 1]
+        >>> team_reduce(r, "mean"), team_reduce(r, "sum")
+        (tensor([[1.]]), tensor([[3.]]))
+    """
     return x.mean(dim=-2) if how == "mean" else x.sum(dim=-2)
 
 
 def chosen_action_value(action_value: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-    """``Q^d(s, a_d)``: ``[*B, N, D, K]`` at ``[*B, N, D]`` -> ``[*B, N, D]``."""
+    """``Q^d(s, a_d)``: ``[*B, N, D, K]`` at ``[*B, N, D]`` -> ``[*B, N, D]``.
+
+    Examples:
+        >>> q = torch.arange(10.0).reshape(1, 1, 2, 5)  # one agent, D=2 branches of K=5
+        >>> chosen_action_value(q, torch.tensor([[[4, 0]]]))
+        tensor([[[4., 5.]]])
+    """
     return action_value.gather(-1, action.unsqueeze(-1)).squeeze(-1)
 
 
 class Transition(NamedTuple):
-    """The parts of a replayed transition every loss needs (``N`` agents, ``D`` branches)."""
+    """The parts of a replayed transition every loss needs (``N`` agents, ``D`` branches).
+
+    Built by the losses from a replay sample; ``discount`` is ``gamma ** steps_to_next_obs``.
+
+    Examples:
+        >>> B, N, D = 4, 2, 2
+        >>> tr = Transition(torch.zeros(B, N, D, dtype=torch.long), torch.zeros(B, N, 1),
+        ...                 torch.ones(B, N, 1), torch.full((B, 1), 0.99**3), None)
+        >>> tr.nonterminal.shape, tr.discount.shape
+        (torch.Size([4, 2, 1]), torch.Size([4, 1]))
+    """
 
     action: torch.Tensor  # int64 [*B, N, D]
     reward: torch.Tensor  # [*B, N, 1]  n-step return G_i
@@ -74,6 +96,11 @@ class NextValues(NamedTuple):
     ``mean_d Q_i^d(s', a*_d) = state_value + advantage``, with ``a*_d`` the online
     per-branch argmax and the evaluation by the target net (``agent_target=True``) or the
     online net.
+
+    Examples:
+        >>> z = torch.zeros(4, 2, 1)
+        >>> NextValues(state_value=z, state_value_online=z, advantage=z).advantage.shape
+        torch.Size([4, 2, 1])
     """
 
     state_value: torch.Tensor  # V_i(s') from the evaluating net
@@ -94,6 +121,22 @@ class BranchingQLossBase(LossModule):
     ``"steps_to_next_obs"`` ``[*B, 1]`` (optional, else 1) is ``n`` in ``gamma ** n``. Only
     this TD(0)-on-n-step-data form is offered: :meth:`make_value_estimator` accepts
     ``ValueEstimators.TD0`` (and ``gamma``) and refuses any other estimator.
+
+    Examples:
+        Every subclass shares the key contract and the value-estimator rule:
+
+        >>> from torchrl.objectives.utils import ValueEstimators
+        >>> from torchrl_gdq.modules import DuelingQModule, MultiAgentDuelingNet
+        >>> from torchrl_gdq.objectives import BranchingDQNLoss
+        >>> loss = BranchingDQNLoss(DuelingQModule(MultiAgentDuelingNet(5, 2, 2, 3)))
+        >>> loss.in_keys[0], loss.tensor_keys.terminated
+        (('agents', 'action'), ('agents', 'terminated'))
+        >>> loss.make_value_estimator(ValueEstimators.TD0, gamma=0.9).gamma
+        tensor(0.9000)
+        >>> loss.make_value_estimator(ValueEstimators.GAE)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        NotImplementedError: BranchingDQNLoss computes its own TD(0) target ...
     """
 
     @dataclass
@@ -210,6 +253,8 @@ class BranchingQLossBase(LossModule):
 
     @property
     def in_keys(self) -> list[NestedKey]:
+        """The keys the loss reads: action, next reward and termination, window length, and the
+        agent network's inputs at ``s`` and under ``"next"``."""
         keys = self.tensor_keys
         net_keys = list(self.agent_network.in_keys)
         return [
@@ -333,7 +378,20 @@ class BranchingQLossBase(LossModule):
 def run_module(
     module: TensorDictModule, params: TensorDictParams, tensordict: TensorDictBase
 ) -> TensorDictBase:
-    """Run a functional ``module`` with ``params`` on ``tensordict`` (in place)."""
+    """Run a functional ``module`` with ``params`` on ``tensordict`` (in place).
+
+    How the losses run one network under its online or its target parameters.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> module = TensorDictModule(torch.nn.Linear(2, 1), in_keys=["x"], out_keys=["y"])
+        >>> params = TensorDictParams(TensorDict.from_module(module).data.clone().zero_())
+        >>> run_module(module, params, TensorDict({"x": torch.ones(3, 2)}, [3]))["y"].abs().sum().item()
+        0.0
+        >>> module(TensorDict({"x": torch.ones(3, 2)}, [3]))["y"].abs().sum().item() > 0  # own weights again
+        True
+    """
     with params.to_module(module, preserve_module_state=False):
         return module(tensordict)
 

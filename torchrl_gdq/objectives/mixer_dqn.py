@@ -129,6 +129,7 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
 
     @property
     def in_keys(self) -> list[NestedKey]:
+        """The base keys plus the mixer's other inputs (QMIX's ``"state"``), at ``s`` and ``s'``."""
         extra = [k for k in self.mixer_network.in_keys if k != self.tensor_keys.local_value]
         return [*super().in_keys, *extra, *[("next", k) for k in extra]]
 

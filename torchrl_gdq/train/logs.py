@@ -32,6 +32,24 @@ class RunLogger:
     forwards scalars to the torchrl loggers named in ``cfg.logging.backends``.
 
     The CSV files are rewritten from the run's history, so a resumed run never duplicates rows.
+    :meth:`finish` draws ``learning_curve.png`` and ``diagnostics.png``.
+
+    Args:
+        cfg: the run's config (``logging.backends``, ``logging.wandb_*``).
+        run_dir: the run folder.
+
+    Examples:
+        >>> import tempfile, pathlib
+        >>> from torchrl_gdq.train import load_config
+        >>> run = pathlib.Path(tempfile.mkdtemp())
+        >>> logger = RunLogger(load_config(overrides=["logging.backends=[]"]), run)
+        >>> logger.log({"frames": 128.0, "train/success": 12.5}, step=128)
+        >>> logger.log({"frames": 128.0, "eval/success": 25.0}, step=128, eval=True)
+        >>> (run / "metrics.csv").read_text().splitlines()
+        ['frames,train/success', '128.0,12.5']
+        >>> logger.finish()
+        >>> sorted(p.name for p in run.iterdir())
+        ['diagnostics.png', 'eval.csv', 'learning_curve.png', 'metrics.csv']
     """
 
     def __init__(self, cfg: TrainConfig, run_dir: Path) -> None:
@@ -41,9 +59,12 @@ class RunLogger:
         self.backends = [_make_backend(name, cfg, run_dir) for name in cfg.logging.backends]
 
     def restore(self, rows: list[dict[str, float]], eval_rows: list[dict[str, float]]) -> None:
+        """Take over the rows of a resumed run (the CSVs are rewritten from them)."""
         self.rows, self.eval_rows = list(rows), list(eval_rows)
 
     def log(self, row: dict[str, float], step: int, eval: bool = False) -> None:
+        """Append ``row`` to ``metrics.csv`` (``eval.csv`` if ``eval``) and send its finite
+        scalars to the backends at ``step``."""
         (self.eval_rows if eval else self.rows).append(row)
         _write_csv(
             self.run_dir / ("eval.csv" if eval else "metrics.csv"),
@@ -55,6 +76,7 @@ class RunLogger:
                     backend.log_scalar(key, value, step=step)
 
     def finish(self) -> None:
+        """Draw the plots and close the backends (wandb's ``finish``)."""
         if self.rows:
             plot_learning_curve(self.rows, self.run_dir / "learning_curve.png")
             plot_diagnostics(self.rows, self.run_dir / "diagnostics.png")
@@ -95,7 +117,21 @@ def _series(rows: list[dict[str, float]], key: str) -> tuple[list[float], list[f
 
 
 def plot_learning_curve(rows: list[dict[str, float]], path: Path) -> None:
-    """Success and collision rate (last 100 epochs per robot) against frames."""
+    """Success and collision rate (last 100 epochs per robot) against frames.
+
+    Args:
+        rows: the training rows (``frames``, ``train/success``, ``train/collision``).
+        path: the PNG to write.
+
+    Examples:
+        >>> import tempfile, pathlib
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "learning_curve.png"
+        >>> rows = [{"frames": 1e4 * k, "train/success": 10.0 * k, "train/collision": 90.0 - 10 * k}
+        ...         for k in range(5)]
+        >>> plot_learning_curve(rows, path)
+        >>> path.read_bytes()[:4]
+        b'\\x89PNG'
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -133,7 +169,20 @@ _DIAGNOSTICS = (
 
 
 def plot_diagnostics(rows: list[dict[str, float]], path: Path) -> None:
-    """The values that reveal a collapse (V, V_G, targets, TD errors), one panel each."""
+    """The values that reveal a collapse (V, V_G, targets, TD errors), one panel each.
+
+    Reads the ``loss/*`` diagnostics of the training rows (whichever the algorithm's loss
+    writes: ``agent_value_mean``, ``global_value_mean``, ``agent_td_abs_mean``, ...).
+
+    Examples:
+        >>> import tempfile, pathlib
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "diagnostics.png"
+        >>> rows = [{"frames": 1e4 * k, "loss/agent_value_mean": 0.5 * k, "loss/loss_agents": 1 / (k + 1)}
+        ...         for k in range(5)]
+        >>> plot_diagnostics(rows, path)
+        >>> path.exists()
+        True
+    """
     import matplotlib
 
     matplotlib.use("Agg")

@@ -37,7 +37,15 @@ class NStepBuilder:
         action_key: the action taken at ``s``.
         group: the agent group holding ``reward`` and ``terminated``.
 
-    Example:
+    Shapes:
+        A batch ``[B, T]`` gives ``B * (T - (n - 1))`` transitions on the first call and
+        ``B * T`` on the next ones (the last ``n - 1`` steps of each env wait for the next batch).
+        Output keys: the ``obs_keys`` and ``action_key`` at the window start,
+        ``("next", *obs_key)`` at its end, ``("next", group, "reward")`` the return ``G_i``
+        ``[M, N, 1]``, ``("next", group, "terminated")`` and ``("next", group, "done")`` bool
+        ``[M, N, 1]``, ``"steps_to_next_obs"`` int64 ``[M, 1]``.
+
+    Examples:
         >>> import torch
         >>> from tensordict import TensorDict
         >>> B, T, N = 1, 4, 2
@@ -52,6 +60,13 @@ class NStepBuilder:
         >>> out = NStepBuilder(n=3, gamma=0.5, obs_keys=[("agents", "observation")])(batch)
         >>> out.batch_size, out["next", "agents", "reward"][0, 0, 0].item()
         (torch.Size([2]), 1.75)
+
+        A terminal step ends the window for that robot only (robot 0 crashes at step 1):
+
+        >>> batch["next", "agents", "terminated"][0, 1, 0] = True
+        >>> out = NStepBuilder(n=3, gamma=0.5, obs_keys=[("agents", "observation")])(batch)
+        >>> out["next", "agents", "reward"][0, :, 0], out["next", "agents", "terminated"][0, :, 0]
+        (tensor([1.5000, 1.7500]), tensor([ True, False]))
     """
 
     def __init__(
@@ -77,9 +92,11 @@ class NStepBuilder:
         self._pending = None
 
     def state_dict(self) -> dict:
+        """The steps still waiting for their window (part of a checkpoint)."""
         return {"pending": None if self._pending is None else self._pending.to_dict()}
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
         pending = state["pending"]
         self._pending = None if pending is None else TensorDict.from_dict(pending, batch_dims=2)
 
