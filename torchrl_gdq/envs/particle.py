@@ -11,25 +11,21 @@ Two implementations of the same task are presented with the key layout of ``docs
 Both are a :class:`torchrl.envs.TransformedEnv` built by :func:`make_coop_nav_env`. Keys
 (``*B = [num_envs]``, ``N`` agents, ``L = N`` landmarks):
 
-=====================================  =====================  ==============================
-key                                    dtype / shape          meaning
-=====================================  =====================  ==============================
-``("agents","observation")``           float32 ``[*B,N,O]``   native observation (O=18 mpe2,
-                                                              O=14 VMAS for N=3)
-``("agents","action")``                int64 ``[*B,N,1]``     0 stay, 1 -x, 2 +x, 3 -y, 4 +y
-``("agents","reward")``                float32 ``[*B,N,1]``   native reward (see docs)
-``("agents","terminated"/"done")``     bool ``[*B,N,1]``      always False
-``("agents","episode_reward")``        float32 ``[*B,N,1]``   running return (``RewardSum``)
-``("agents","info","position")``       float32 ``[*B,N,2]``   agent positions (simulator)
-``("agents","info","collision")``      bool ``[*B,N,1]``      overlaps another agent
-``("info","landmark_position")``       float32 ``[*B,L,2]``   landmark positions
-``("info","landmark_distance")``       float32 ``[*B,1]``     mean_l min_i |p_i - q_l|
-``("info","collision")``               bool ``[*B,1]``        any agent-agent overlap
-``"state"``                            float32 ``[*B,N*O]``   all observations, agent order
-``"step_count"``                       int64 ``[*B,1]``       steps since reset
-``"done"/"terminated"/"truncated"``    bool ``[*B,1]``        time limit = truncated (done);
-                                                              terminated is never set
-=====================================  =====================  ==============================
+| key | dtype / shape | meaning |
+|---|---|---|
+| ``("agents","observation")`` | float32 ``[*B,N,O]`` | native observation (O=18 mpe2, O=14 VMAS for N=3) |
+| ``("agents","action")`` | int64 ``[*B,N,1]`` | 0 stay, 1 -x, 2 +x, 3 -y, 4 +y |
+| ``("agents","reward")`` | float32 ``[*B,N,1]`` | native reward (see docs) |
+| ``("agents","terminated"/"done")`` | bool ``[*B,N,1]`` | always False |
+| ``("agents","episode_reward")`` | float32 ``[*B,N,1]`` | running return (``RewardSum``) |
+| ``("agents","info","position")`` | float32 ``[*B,N,2]`` | agent positions (simulator) |
+| ``("agents","info","collision")`` | bool ``[*B,N,1]`` | overlaps another agent |
+| ``("info","landmark_position")`` | float32 ``[*B,L,2]`` | landmark positions |
+| ``("info","landmark_distance")`` | float32 ``[*B,1]`` | ``mean_l min_i |p_i - q_l|`` |
+| ``("info","collision")`` | bool ``[*B,1]`` | any agent-agent overlap |
+| ``"state"`` | float32 ``[*B,N*O]`` | all observations, agent order |
+| ``"step_count"`` | int64 ``[*B,1]`` | steps since reset |
+| ``"done"/"terminated"/"truncated"`` | bool ``[*B,1]`` | time limit = truncated (done); terminated is never set |
 
 The metrics of Fig. 3 (average episode reward, distance from the landmarks, collision
 percentage) are the pure functions :func:`min_landmark_distances`, :func:`landmark_distance`,
@@ -95,13 +91,30 @@ def min_landmark_distances(agent_pos: torch.Tensor, landmark_pos: torch.Tensor) 
 
     Returns:
         ``[*B, L]``.
+
+    Examples:
+        >>> agents = torch.tensor([[0.0, 0.0], [1.0, 0.0]])
+        >>> landmarks = torch.tensor([[0.0, 0.5], [3.0, 0.0]])
+        >>> min_landmark_distances(agents, landmarks)
+        tensor([0.5000, 2.0000])
     """
     dist = torch.linalg.vector_norm(agent_pos.unsqueeze(-3) - landmark_pos.unsqueeze(-2), dim=-1)
     return dist.min(dim=-1).values  # dist: [*B, L, N]
 
 
 def landmark_distance(agent_pos: torch.Tensor, landmark_pos: torch.Tensor) -> torch.Tensor:
-    """Average over landmarks of the closest agent's distance, ``[*B, 1]`` (Fig. 3, middle)."""
+    """Average over landmarks of the closest agent's distance, ``[*B, 1]`` (Fig. 3, middle).
+
+    Args:
+        agent_pos: ``[*B, N, 2]``.
+        landmark_pos: ``[*B, L, 2]``.
+
+    Examples:
+        >>> agents = torch.tensor([[[0.0, 0.0], [1.0, 0.0]]])  # [1, 2, 2]
+        >>> landmarks = torch.tensor([[[0.0, 0.5], [3.0, 0.0]]])
+        >>> landmark_distance(agents, landmarks)
+        tensor([[1.2500]])
+    """
     return min_landmark_distances(agent_pos, landmark_pos).mean(dim=-1, keepdim=True)
 
 
@@ -114,6 +127,11 @@ def agent_collisions(agent_pos: torch.Tensor, radius: float | torch.Tensor) -> t
     Args:
         agent_pos: ``[*B, N, 2]``.
         radius: a float (all agents) or ``[N]`` per-agent radii.
+
+    Examples:
+        >>> pos = torch.tensor([[0.0, 0.0], [0.25, 0.0], [2.0, 0.0]])
+        >>> agent_collisions(pos, 0.15).squeeze(-1)  # 0.25 < 0.15 + 0.15
+        tensor([ True,  True, False])
     """
     n = agent_pos.shape[-2]
     radius = torch.as_tensor(radius, dtype=agent_pos.dtype, device=agent_pos.device)
@@ -144,6 +162,19 @@ class CoopNavMetrics:
     * ``collision_episode_percentage``: 100 if the episode had any collision step, else 0.
 
     :meth:`compute` averages them over the finished episodes (and returns ``episodes``).
+
+    Args:
+        group: the agent group's name.
+
+    Examples:
+        >>> env = make_coop_nav_env("vmas", num_envs=4, max_steps=5, seed=0)
+        >>> metrics = CoopNavMetrics()
+        >>> rollout = env.rollout(12, break_when_any_done=False)  # [4, 12]: episodes end at 5, 10
+        >>> result = metrics.update(rollout).compute()  # the last 2 steps: an episode in progress
+        >>> result["episodes"], sorted(result)[:2]
+        (8, ['collision_episode_percentage', 'collision_percentage'])
+        >>> metrics.per_episode()["landmark_distance"].shape
+        torch.Size([8])
     """
 
     KEYS = (
@@ -230,6 +261,22 @@ class BranchActionAdapter(Transform):
     The inverse pass checks the action (integer dtype, trailing shape ``(N, 1)``, values in
     ``[0, K)``; a :class:`ValueError` otherwise, before the simulator sees it), drops the branch
     dim and maps each choice through ``lookup`` (``None``: identity) to the wrapped env's index.
+
+    Args:
+        n_agents: agents ``N``.
+        n_choices: choices ``K`` of the single branch.
+        lookup: the wrapped env's index of each of our ``K`` choices (VMAS:
+            ``VMAS_CARDINAL_TO_FLAT``), or ``None`` for the identity.
+        group: the agent group's name.
+
+    Examples:
+        >>> adapter = BranchActionAdapter(n_agents=2, lookup=VMAS_CARDINAL_TO_FLAT)
+        >>> adapter._inv_apply_transform(torch.tensor([[[1], [4]]]))  # -x, +y -> VMAS 3, 2
+        tensor([[3, 2]])
+        >>> adapter._inv_apply_transform(torch.tensor([[[5], [0]]]))
+        Traceback (most recent call last):
+        ...
+        ValueError: ('agents', 'action') out of range: choices are in [0, 5), got min 0, max 5
     """
 
     def __init__(
@@ -288,6 +335,16 @@ class AgentTerminal(Transform):
     ``truncated`` (bootstrap), and a robot is never reset on its own here.
     Place it after :class:`~torchrl.envs.StepCounter`, which propagates truncation to nested
     done keys.
+
+    Args:
+        n_agents: agents ``N``.
+        group: the agent group's name.
+
+    Examples:
+        >>> env = make_coop_nav_env("vmas", num_envs=2, max_steps=3, seed=0)
+        >>> td = env.rollout(3, break_when_any_done=False)
+        >>> td["next", "done"][:, -1].all().item(), td["next", "agents", "done"].any().item()
+        (True, False)
     """
 
     def __init__(self, n_agents: int, group: str = _GROUP) -> None:
@@ -331,7 +388,16 @@ class AgentTerminal(Transform):
 
 
 class GlobalState(Transform):
-    """``"state"`` ``[*B, N*O]``: all agents' observations, concatenated in agent order."""
+    """``"state"`` ``[*B, N*O]``: all agents' observations, concatenated in agent order.
+
+    Args:
+        in_key: the per-agent observation ``[*B, N, O]``.
+        out_key: where the global state goes.
+
+    Examples:
+        >>> GlobalState()._apply_transform(torch.arange(6.0).reshape(1, 3, 2))  # [1, 3, 2] -> [1, 6]
+        tensor([[0., 1., 2., 3., 4., 5.]])
+    """
 
     def __init__(self, in_key=(_GROUP, "observation"), out_key: str = "state") -> None:
         super().__init__(in_keys=[in_key], out_keys=[out_key])
@@ -360,7 +426,14 @@ class ParticleWorldInfo(Transform):
         read_positions: returns ``(agent_pos [*B, N, 2], landmark_pos [*B, L, 2])`` of the world's
             current state, with the parent env's batch shape.
         agent_radius: collision radius per agent (float or ``[N]``).
-        n_agents, n_landmarks: sizes, for the specs.
+        n_agents: agents ``N``, for the specs.
+        n_landmarks: landmarks ``L``, for the specs.
+
+    Examples:
+        >>> env = make_coop_nav_env("vmas", num_envs=2, n_agents=3, seed=0)
+        >>> td = env.reset()
+        >>> td["agents", "info", "position"].shape, td["info", "landmark_distance"].shape
+        (torch.Size([2, 3, 2]), torch.Size([2, 1]))
     """
 
     def __init__(
@@ -525,6 +598,19 @@ def make_coop_nav_env(
         local_ratio: mpe2's weight of the local (collision) reward; unused by VMAS.
         vmas_grid_actions: VMAS only: expose its native 9 choices (3x3 grid, diagonals included,
             flat index ``3 * ix + iy``) instead of the 5 mpe2-ordered ones.
+
+    Returns:
+        a ``TransformedEnv`` of batch size ``[num_envs]`` with the keys of the module docstring.
+
+    Examples:
+        >>> env = make_coop_nav_env("vmas", num_envs=8, n_agents=3, max_steps=25, seed=0)
+        >>> td = env.rand_step(env.reset())
+        >>> td["agents", "observation"].shape, td["agents", "action"].shape
+        (torch.Size([8, 3, 14]), torch.Size([8, 3, 1]))
+        >>> td["next", "agents", "reward"].shape, td["next", "state"].shape
+        (torch.Size([8, 3, 1]), torch.Size([8, 42]))
+        >>> make_coop_nav_env("mpe2", num_envs=2, seed=0).reset()["agents", "observation"].shape
+        torch.Size([2, 3, 18])
     """
     if backend not in _BACKEND_ALIASES:
         raise ValueError(f"backend must be one of {sorted(_BACKEND_ALIASES)}, got {backend!r}")
