@@ -37,6 +37,7 @@ from torchrl_gdq.envs.geometry import StaticScene
 __all__ = ["Lidar", "lidar_angles"]
 
 _BIG = 1e15
+_SQRT_BIG = math.sqrt(_BIG)
 _TINY = 1e-12
 
 
@@ -168,11 +169,11 @@ class Lidar:
             score = torch.minimum(o[:, 0], torch.minimum(o[:, 1], o[:, 2])).amax(1)
             best = torch.maximum(best, score)
         w, inv_c2, r2 = self._circle_weights(pos, p, c, sn)
-        o = w[..., 0:1] * D[0] + w[..., 1:2] * D[1]  # [M,2,C,K]
+        o = w[..., 0:1] * D[0] + w[..., 1:2] * D[1]  # [M,2,C,K], scaled by sqrt(BIG)
         b, h = o[:, 0], o[:, 1]
-        disc = r2 - h * h
-        inv = (disc.clamp(min=1e-30).sqrt() + b) * inv_c2
-        best = torch.maximum(best, torch.minimum(inv, disc * _BIG).amax(1))
+        pen = r2 - h * h
+        inv = (pen.clamp(min=1e-30).sqrt() + b) * inv_c2
+        best = torch.maximum(best, torch.minimum(inv, pen).amax(1))
         return best.reciprocal().view(B, N, self.n_rays)
 
     def _scan(self, pos: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
@@ -206,11 +207,11 @@ class Lidar:
             o = circ_buf[: rows * 2 * C * K].view(rows * 2 * C, K)
             torch.mm(w_circ[m0:m1].view(-1, 2), D, out=o)
             o = o.view(rows, 2, C, K)
-            b, h = o[:, 0], o[:, 1]
-            disc = h.mul_(h).neg_().add_(r2)  # R^2 - h^2, in place of h
-            pen = torch.mul(disc, _BIG, out=pen_buf[: rows * C * K].view(rows, C, K))
-            # sqrt(0) takes a slow path on CPU: clamp to a tiny positive value instead
-            inv = disc.clamp_(min=1e-30).sqrt_().add_(b).mul_(inv_c2[m0:m1])
+            b, h = o[:, 0], o[:, 1]  # both scaled by sqrt(BIG)
+            pen = torch.addcmul(r2, h, h, value=-1.0, out=pen_buf[: rows * C * K].view(rows, C, K))
+            # pen = BIG (R^2 - h^2): negative (a miss) or >= 1/t; sqrt(0) takes a slow path on
+            # CPU, so clamp to a tiny positive value; h's memory is free again
+            inv = torch.clamp(pen, min=1e-30, out=h).sqrt_().add_(b).mul_(inv_c2[m0:m1])
             score = torch.minimum(inv, pen, out=inv)
             torch.maximum(view, score.amax(1), out=view)
         return best.reciprocal_().view(B, N, self.n_rays)
@@ -280,8 +281,10 @@ class Lidar:
 
     def _circle_weights(self, pos: Tensor, p: Tensor, c: Tensor, sn: Tensor):
         """Coefficients of ``b = d . c`` and ``h = cross(d, c)`` per robot and circle
-        (static circles, then the env's robots): ``[M, 2, C, 2]``; ``1/c2`` ``[M, C, 1]``;
-        the radii squared ``[C, 1]``."""
+        (static circles, then the env's robots), both scaled by ``sqrt(BIG)``: ``[M, 2, C, 2]``;
+        ``1 / (c2 sqrt(BIG))`` ``[M, C, 1]``; ``BIG R^2`` ``[C, 1]``. Then
+        ``BIG (R^2 - h^2) = BIG R^2 - h'^2`` is the hit test scaled for the miss penalty, and
+        ``(sqrt(that) + b') / (c2 sqrt(BIG))`` the inverse distance."""
         s = self.scene
         B, N = pos.shape[:2]
         M = B * N
@@ -292,10 +295,11 @@ class Lidar:
         if self._n_circ:
             r2 = torch.cat((self._circ_r2, r2))
         c2 = (rel * rel).sum(-1) - r2
-        inv_c2 = _signed_clamp(c2, _TINY).reciprocal_().unsqueeze(-1)
+        inv_c2 = _signed_clamp(c2, _TINY).reciprocal_().mul_(1 / _SQRT_BIG).unsqueeze(-1)
+        rel = rel * _SQRT_BIG
         rx, ry = rel[..., 0], rel[..., 1]
         w = torch.stack((torch.stack((rx, ry), -1), torch.stack((ry, -rx), -1)), 1)  # [M,2,C,2]
-        return w, inv_c2, r2.unsqueeze(-1)
+        return w, inv_c2, (r2 * _BIG).unsqueeze(-1)
 
     @staticmethod
     def _to_frame(rel: Tensor, c: Tensor, s: Tensor) -> Tensor:

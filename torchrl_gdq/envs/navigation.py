@@ -647,11 +647,6 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         return action[..., 0], action[..., 1]
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if bool(self.pending_respawn.any()):
-            # stepped without a reset after a crash: respawn first (what step_and_maybe_reset does)
-            robots = self.pending_respawn.clone()
-            self._respawn(robots)
-            self._refresh(robots)
         ang, lin = self._decode(tensordict.get((self.group, "action")))
         out = self.step_raw(ang, lin)
         return self._output(**out)
@@ -661,8 +656,14 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
 
         Advances the state and returns the tensors the TensorDict output is built from
         (``reward``, ``terminated``, ``truncated`` and the ``info`` dict). This is the env's
-        whole per-step work without torchrl's bookkeeping.
+        whole per-step work without torchrl's bookkeeping. Robots that crashed in the previous
+        step and were not reset (no ``step_and_maybe_reset``) are respawned first, as
+        ``_reset`` would have done.
         """
+        if bool(self.pending_respawn.any()):
+            robots = self.pending_respawn.clone()
+            self._respawn(robots)
+            self._refresh(robots)
         # exact unicycle: chord of the arc of angle w*dt, along the mid-heading
         half = self._half_turn[ang]
         step = self._lin_dt[lin] * self._sinc[ang]
