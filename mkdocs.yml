@@ -99,6 +99,7 @@ nav:
       - Key layout: keys.md
   - Environments:
       - Navigation: envs/navigation.md
+      - Navigation env reference: navigation-env.md
       - Cooperative navigation (particle): particle-envs.md
   - Tutorials:
       - tutorials/index.md
