@@ -53,6 +53,16 @@ def _lookup(scope: griffe.Object, dotted: str) -> griffe.Object | griffe.Alias |
     return None
 
 
+def _canonical(found: griffe.Object | griffe.Alias | None) -> str | None:
+    """Where ``found`` is defined (an imported name resolves to its definition)."""
+    if found is None:
+        return None
+    try:
+        return found.canonical_path
+    except griffe.AliasResolutionError:  # imported from outside the loaded package
+        return None
+
+
 def _rewrite(obj: griffe.Object, text: str) -> str:
     def replace(match: re.Match[str]) -> str:
         role, tilde, target = match.groups()
@@ -66,13 +76,14 @@ def _rewrite(obj: griffe.Object, text: str) -> str:
         if target.startswith("."):  # relative to the enclosing package
             node = obj if obj.is_module else obj.module
             found = _lookup(node.package if node.parent is None else node.parent, target[1:])
-            path = found.path if found is not None else f"{node.path}{target}"
+            path = _canonical(found) or f"{node.path}{target}"
             return f"[`{shown}`][{path}]"
         if target.split(".")[0] == _PACKAGE:
             return f"[`{shown}`][{target}]"
         found = _lookup(obj if obj.is_module or obj.is_class else obj.parent, target)
-        if found is not None and found.path.startswith(_PACKAGE):
-            return f"[`{shown}`][{found.path}]"
+        path = _canonical(found)
+        if path is not None and path.startswith(_PACKAGE):
+            return f"[`{shown}`][{path}]"
         if "." in target or hasattr(builtins, target):  # torch.*, torchrl.*, builtins
             return f"`{shown}`"
         return f"[`{shown}`][{target}]"  # unknown unqualified name: let the strict build fail
