@@ -138,3 +138,17 @@ def test_cli_train_eval_resume_and_errors(tmp_path, capsys):
         cli_main(["train", "--no-such-flag"])
     with pytest.raises(CheckpointError):
         Trainer.resume(tmp_path / "missing")
+
+
+def test_collector_process_trains(tmp_path):
+    """With ``collector_processes=1`` the envs run in a second process and still learn from the
+    learner's current weights (shared memory)."""
+    cfg = _cfg(*NAV, "algo=iql", "collector_processes=1")
+    trainer = Trainer(cfg, tmp_path)
+    before = [p.detach().clone() for p in trainer.qnet.parameters()]
+    out = trainer.train()
+    assert out["frames"] >= 512 and trainer.updates > 0
+    assert any(
+        not torch.equal(a, b) for a, b in zip(trainer.qnet.parameters(), before, strict=True)
+    )
+    assert (tmp_path / "latest").is_file()

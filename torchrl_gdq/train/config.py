@@ -190,6 +190,9 @@ class TrainConfig:
     time_budget_s: float = 0.0  # stop after this many seconds of training (0: no limit)
     frames_per_batch: int = 128  # transitions per collector batch (a multiple of num_envs)
     threads: int = 1  # torch threads of the training process
+    # 0: collect in the training process (bit-exact resume); 1: a collector process runs the
+    # envs and the policy beside the learner (both cores busy; resume restarts the episodes)
+    collector_processes: int = 0
 
     def __post_init__(self) -> None:
         _check_ranges(self)
@@ -239,6 +242,7 @@ _RANGES: dict[str, tuple[typing.Callable[[Any], bool], str]] = {
     "time_budget_s": (lambda v: v >= 0.0, "a float >= 0 (0: no limit)"),
     "frames_per_batch": (lambda v: v >= 1, "an integer >= 1"),
     "threads": (lambda v: v >= 1, "an integer >= 1"),
+    "collector_processes": (lambda v: v in (0, 1), "0 (in-process) or 1 (a collector process)"),
 }
 
 

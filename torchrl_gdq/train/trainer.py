@@ -6,6 +6,7 @@ algorithm runs is decided by :func:`~torchrl_gdq.train.builders.make_loss` alone
 
 from __future__ import annotations
 
+import functools
 import math
 import random
 import time
@@ -31,18 +32,41 @@ CHECKPOINT_FORMAT = 1
 
 
 class NonFiniteLossError(FloatingPointError):
-    """A loss became NaN or inf; a checkpoint from before that update was written."""
+    """A loss became NaN or inf; a checkpoint from before that update was written.
+
+    The message names the update, the frame, the checkpoint folder
+    (``ckpt-before-nonfinite``) and every loss output, so a diverging run can be inspected.
+
+    Examples:
+        >>> issubclass(NonFiniteLossError, FloatingPointError)
+        True
+    """
 
 
 class Trainer:
     """One training run of ``cfg`` in ``run_dir``.
 
-    Example:
+    Builds everything from the config (:mod:`torchrl_gdq.train.builders`): the env, the robots'
+    Q-network, exploration, the loss and its target updater, Adam, the replay buffer, the
+    n-step builder, a torchrl ``Collector``, the task metrics and the run logger; writes
+    ``config.yaml``. :meth:`train` runs until ``total_frames`` or ``time_budget_s``, then
+    evaluates greedily on ``eval.map`` and writes a checkpoint; :meth:`resume` continues a run
+    bit for bit.
+
+    Args:
+        cfg: the validated config.
+        run_dir: the run folder (created if needed).
+
+    Examples:
+        A run of a few seconds (the tutorials run longer ones; ``torchrl-gdq train`` is this):
+
         >>> from torchrl_gdq.train import load_config
         >>> cfg = load_config(overrides=["total_frames=256", "env.num_envs=2", "env.n_robots=2",
         ...     "frames_per_batch=64", "replay.warmup_frames=64", "replay.batch_size=32",
         ...     "logging.progress=false", "eval.steps=20", "eval.num_envs=1", "eval.gif=false"])
         >>> import tempfile; run = Trainer(cfg, tempfile.mkdtemp()).train()  # doctest: +SKIP
+        >>> sorted(run)  # doctest: +SKIP
+        ['eval', 'frames', 'train']
     """
 
     def __init__(self, cfg: TrainConfig, run_dir: str | Path) -> None:
@@ -69,12 +93,14 @@ class Trainer:
             obs_keys=builders.obs_keys(cfg, self.env),
             action_key=("agents", "action"),
         )
+        self.asynchronous = cfg.collector_processes > 0
         self.collector = Collector(
-            self.env,
+            functools.partial(builders.make_env, cfg, True) if self.asynchronous else self.env,
             self.policy,
-            frames_per_batch=cfg.frames_per_batch // cfg.env.num_envs * cfg.env.num_envs,
+            frames_per_batch=cfg.frames_per_batch,
             total_frames=-1,
             auto_register_policy_transforms=False,
+            **(_async_collector_kwargs() if self.asynchronous else {}),
         )
         self.metrics = make_task_metrics(cfg.env.name, cfg.env.n_robots)
         self.logger = RunLogger(cfg, self.run_dir)
@@ -103,7 +129,15 @@ class Trainer:
         return trainer
 
     def state_dict(self) -> dict[str, Any]:
-        carrier = self.collector._carrier.exclude("collector")
+        """Everything a bit-for-bit resume needs (tensors, numbers, strings: ``weights_only``).
+
+        With a collector process the envs live there: their state is not saved, and a resumed
+        run starts new episodes."""
+        if self.asynchronous:
+            env_state, carrier = {}, {}
+        else:
+            env_state = self.env.state_dict()
+            carrier = self.collector._carrier.exclude("collector").to_dict()
         return {
             "format": CHECKPOINT_FORMAT,
             "config": config_to_dict(self.cfg),
@@ -111,8 +145,8 @@ class Trainer:
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
             "explorer": self.explorer.state_dict(),
-            "env": self.env.state_dict(),
-            "carrier": carrier.to_dict(),
+            "env": env_state,
+            "carrier": carrier,
             "nstep": self.nstep.state_dict(),
             "metrics": self.metrics.state_dict(),
             "counters": {
@@ -135,13 +169,15 @@ class Trainer:
         }
 
     def load_state_dict(self, state: dict[str, Any], buffer_dir: Path | None) -> None:
+        """Restore :meth:`state_dict` (and the replay buffer from ``buffer_dir``, if saved)."""
         self.loss_module.load_state_dict(state["loss_module"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         self.explorer.load_state_dict(state["explorer"])
-        self.env.load_state_dict(state["env"])
-        carrier = TensorDict.from_dict(state["carrier"], batch_size=self.env.batch_size)
-        self.collector._carrier.update(carrier.to(self.collector._carrier.device))
+        if state["carrier"] and not self.asynchronous:
+            self.env.load_state_dict(state["env"])
+            carrier = TensorDict.from_dict(state["carrier"], batch_size=self.env.batch_size)
+            self.collector._carrier.update(carrier.to(self.collector._carrier.device))
         self.nstep.load_state_dict(state["nstep"])
         self.metrics.load_state_dict(state["metrics"])
         c = state["counters"]
@@ -229,6 +265,8 @@ class Trainer:
                     self._anneal_beta()
                     for _ in range(cfg.optim.updates_per_batch):
                         update_stats.append(self._update())
+                if self.asynchronous:
+                    self.collector.update_policy_weights_()
                 self.train_time = time.perf_counter() - t_start
                 done = self.frames >= cfg.total_frames or (
                     cfg.time_budget_s > 0 and self.train_time >= cfg.time_budget_s
@@ -252,6 +290,8 @@ class Trainer:
         finally:
             if bar is not None:
                 bar.close()
+            if self.asynchronous:
+                self.collector.shutdown()
         final_eval = self.run_eval(gif=cfg.eval.gif)
         self.save()
         self.logger.finish()
@@ -259,6 +299,7 @@ class Trainer:
 
     @property
     def buffer_device(self) -> torch.device:
+        """Where the replay buffer lives: the CPU for a CPU run, else the run's device."""
         return torch.device("cpu") if self.device.type == "cpu" else self.device
 
     def _log(self, update_stats: list[dict[str, torch.Tensor]], bar: Any) -> None:
@@ -307,6 +348,18 @@ class Trainer:
 
 
 # ---------------------------------------------------------------------------------------------
+def _async_collector_kwargs() -> dict[str, Any]:
+    """One collector process; it reads the learner's weights in shared memory (non-atomic, so
+    every optimizer step is visible at once, and ``update_policy_weights_`` is cheap)."""
+    from torchrl.weight_update import SharedMemWeightSyncScheme
+
+    return {
+        "num_collectors": 1,
+        "sync": False,
+        "weight_sync_schemes": {"policy": SharedMemWeightSyncScheme(atomic=False)},
+    }
+
+
 def _seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
     np.random.seed(seed % (2**32))
