@@ -44,8 +44,8 @@ def evaluate(
         >>> result = evaluate(env, policy, steps=50)
         >>> sorted(result)
         ['collision', 'epochs', 'reward', 'steps', 'success', 'timeout']
-        >>> result["epochs"] > 0 and result["success"] + result["collision"] + result["timeout"]
-        100.0
+        >>> result["epochs"] > 0, round(result["success"] + result["collision"] + result["timeout"], 3)
+        (True, 100.0)
     """
     rollout = env.rollout(steps, policy, break_when_any_done=False)
     if task == "navigation":
