@@ -119,7 +119,7 @@ def test_tutorial_runs_in_short_mode(script, tmp_path):
     cmd = [sys.executable, str(ROOT / "examples" / script), "--quick"]
     cmd += [a.format(tmp=tmp_path) for a in args]
     result = subprocess.run(
-        cmd, cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=120
+        cmd, cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=60
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     assert expected in result.stdout, result.stdout[-3000:]
