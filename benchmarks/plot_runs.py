@@ -1,0 +1,53 @@
+"""Overlay the training curves of several run folders (success and collision % vs env steps).
+
+    python benchmarks/plot_runs.py runs/a runs/b --labels A B --out docs/images/compare.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def read_metrics(run: Path) -> list[dict[str, float]]:
+    with (run / "metrics.csv").open() as f:
+        return [{k: float(v) if v else math.nan for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("runs", nargs="+", type=Path)
+    p.add_argument("--labels", nargs="*")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--title", default="")
+    args = p.parse_args()
+    labels = args.labels or [r.name for r in args.runs]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), sharex=True)
+    for run, label in zip(args.runs, labels, strict=True):
+        rows = read_metrics(run)
+        x = [r["frames"] for r in rows]
+        axes[0].plot(x, [r["train/success"] for r in rows], label=label)
+        axes[1].plot(x, [r["train/collision"] for r in rows], label=label)
+    for ax, name in zip(axes, ("success %", "collision %"), strict=True):
+        ax.set_xlabel("env steps (all envs)")
+        ax.set_ylabel(f"{name} (last 100 epochs per robot)")
+        ax.set_ylim(0, 100)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    if args.title:
+        fig.suptitle(args.title)
+    fig.tight_layout()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=100)
+    print(args.out)
+
+
+if __name__ == "__main__":
+    main()
