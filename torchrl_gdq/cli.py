@@ -1,4 +1,4 @@
-"""``torchrl-gdq train | eval | resume``: the command line of torchrl_gdq.
+"""``torchrl-gdq train | eval | resume | bench | report``: the command line of torchrl_gdq.
 
 Examples::
 
@@ -6,6 +6,8 @@ Examples::
     torchrl-gdq train --config my.yaml optim.lr=3e-4
     torchrl-gdq eval runs/gdq-n4-s0/latest --map test --steps 2000
     torchrl-gdq resume runs/gdq-n4-s0
+    torchrl-gdq bench benchmarks/protocols/paper_quick.yaml --workers 2 --report
+    torchrl-gdq report runs/bench/paper_quick --reps 2000
 """
 
 from __future__ import annotations
@@ -74,6 +76,79 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from torchrl_gdq.bench.sweep import SweepError, load_sweep, plan_runs, run_sweep
+
+    try:
+        sweep = load_sweep(args.sweep, args.overrides)
+        results = Path(args.results) if args.results else Path("runs") / "bench" / sweep.name
+        runs = plan_runs(sweep, results)
+        if args.dry_run:
+            done = sum((Path(r.run_dir) / "result.json").is_file() for r in runs)
+            print(f"sweep {sweep.name}: {len(runs)} runs into {results} ({done} finished)")
+            if sweep.cost:
+                print(f"cost: {sweep.cost}")
+            for r in runs:
+                print(f"  {r.name}")
+            return 0
+        print(f"sweep {sweep.name}: {len(runs)} runs into {results}")
+        summary = run_sweep(
+            sweep,
+            results,
+            workers=args.workers,
+            ray_address=args.ray_address,
+            progress=not args.no_progress,
+        )
+    except SweepError as err:
+        print(f"torchrl-gdq: error: {err}", file=sys.stderr)
+        return 2
+    print(
+        f"{len(summary.runs)} runs: {len(summary.skipped)} already finished, "
+        f"{len(summary.started)} started, {len(summary.resumed)} resumed, "
+        f"{len(summary.evaluated)} only evaluated, {len(summary.failed)} failed"
+    )
+    for name, err in summary.failed.items():
+        print(f"  failed: {name}: {err} (see {results / name / 'error.json'})", file=sys.stderr)
+    if args.report and any((Path(r.run_dir) / "result.json").is_file() for r in runs):
+        from torchrl_gdq.bench.report import write_report
+
+        command = f"torchrl-gdq report {results}" + (
+            f" --reps {args.reps}" if args.reps != 2000 else ""
+        )
+        files = write_report(results, reps=args.reps, command=command)
+        print(f"report: {files['report.md']}")
+    return 0 if summary.ok else 1
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from torchrl_gdq.bench.report import write_report
+
+    command = f"torchrl-gdq report {args.results_dir}"
+    if args.reps != 2000:
+        command += f" --reps {args.reps}"
+    if args.x != "frames":
+        command += f" --x {args.x}"
+    try:
+        files = write_report(
+            args.results_dir,
+            out_dir=args.out,
+            reps=args.reps,
+            seed=args.seed,
+            eval_map=args.map,
+            reference=args.reference,
+            curve_x=args.x,
+            command=command,
+        )
+    except (FileNotFoundError, ImportError) as err:
+        print(f"torchrl-gdq: error: {err}", file=sys.stderr)
+        return 2
+    text = files["report.md"].read_text()
+    table = text.split("## ", 2)[1] if "## " in text else text
+    print("## " + table.strip())
+    print(f"\nreport: {files['report.md']} ({', '.join(sorted(files))})")
+    return 0
+
+
 def _print_summary(summary: dict) -> None:
     train, ev = summary["train"], summary["eval"]
     print(
@@ -104,6 +179,30 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=12345)
     e.add_argument("--json", help="also write the result to this JSON file")
     e.set_defaults(func=_cmd_eval)
+    b = sub.add_parser("bench", help="run a sweep file (algorithms x N x seeds x maps)")
+    b.add_argument("sweep", help="sweep YAML file, e.g. benchmarks/protocols/paper_quick.yaml")
+    b.add_argument(
+        "overrides",
+        nargs="*",
+        help="key=value: axes.seed=[0,1], evaluation.steps=500, or any config key (all runs)",
+    )
+    b.add_argument("--results", help="results folder (default: runs/bench/<sweep name>)")
+    b.add_argument("--workers", type=int, default=2, help="runs at once (0: in this process)")
+    b.add_argument("--ray-address", help="run on this Ray cluster ('auto', 'local', ray://...)")
+    b.add_argument("--no-progress", action="store_true", help="no progress bar")
+    b.add_argument("--dry-run", action="store_true", help="list the runs and the cost, run nothing")
+    b.add_argument("--report", action="store_true", help="write the report when done")
+    b.add_argument("--reps", type=int, default=2000, help="bootstrap replications (--report)")
+    b.set_defaults(func=_cmd_bench)
+    rp = sub.add_parser("report", help="tables, marl-eval JSON, CSV and plots of a sweep")
+    rp.add_argument("results_dir")
+    rp.add_argument("--out", help="output folder (default: RESULTS_DIR/report)")
+    rp.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
+    rp.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    rp.add_argument("--map", help="evaluation map of the tables (default: the sweep's first)")
+    rp.add_argument("--reference", default="gdq", help="algorithm of the improvement table")
+    rp.add_argument("--x", choices=["frames", "epochs"], default="frames", help="curve x axis")
+    rp.set_defaults(func=_cmd_report)
     return p
 
 

@@ -1,0 +1,240 @@
+"""Statistics over seeds, by ``rliable`` (Agarwal et al., 2021): nothing is re-implemented here.
+
+Scores are arranged as rliable expects: a matrix ``[num_runs, num_tasks]`` per algorithm (a
+task here is one robot count N). The interquartile mean is ``rliable.metrics.aggregate_iqm``,
+its 95 % confidence interval the stratified bootstrap of
+``rliable.library.get_interval_estimates`` (runs resampled within each task), and the
+probability of improvement ``rliable.metrics.probability_of_improvement`` (Mann-Whitney U),
+with its CI from the same function on pairs of score matrices.
+
+Every bootstrap is seeded (``seed``) and leaves numpy's global random state as it found it:
+the same scores always give the same intervals.
+
+Example:
+    >>> import numpy as np
+    >>> round(float(iqm(np.arange(1, 9))), 2)  # mean of 3, 4, 5, 6
+    4.5
+    >>> float(probability_of_improvement(np.array([5, 6, 7]), np.array([1, 2, 3]))[0])
+    1.0
+"""
+
+from __future__ import annotations
+
+import contextlib
+import warnings
+from collections.abc import Callable, Iterator, Mapping, Sequence
+
+import numpy as np
+
+__all__ = [
+    "mean_std",
+    "iqm",
+    "as_matrix",
+    "interval_estimates",
+    "iqm_with_ci",
+    "probability_of_improvement",
+    "iqm_by_task",
+    "poi_by_task",
+]
+
+
+def _rliable():
+    try:
+        from rliable import library, metrics
+    except ImportError as err:  # also arch/pandas mismatches, which raise ImportError/TypeError
+        raise ImportError(
+            "the benchmark statistics need rliable: pip install -e '.[bench]' "
+            f"(import failed: {err})"
+        ) from err
+    except TypeError as err:  # arch < 8 with pandas >= 3
+        raise ImportError(
+            "rliable is installed but cannot be imported: its dependency arch does not load "
+            f"with this pandas ({err}); install pandas<3 (arch 7 and rliable 1.2 need it)"
+        ) from err
+    return library, metrics
+
+
+def as_matrix(scores) -> np.ndarray:
+    """``[runs]`` -> ``[runs, 1]`` (one task); ``[runs, tasks]`` is returned as float."""
+    a = np.asarray(scores, dtype=float)
+    if a.ndim == 1:
+        a = a[:, None]
+    if a.ndim != 2:
+        raise ValueError(f"scores must be [runs] or [runs, tasks], got shape {a.shape}")
+    return a
+
+
+def mean_std(values) -> tuple[float, float, int]:
+    """Mean, sample standard deviation (ddof=1; NaN for fewer than 2) and count, ignoring NaN."""
+    a = np.asarray(values, dtype=float).ravel()
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return float("nan"), float("nan"), 0
+    std = float(np.std(a, ddof=1)) if a.size > 1 else float("nan")
+    return float(np.mean(a)), std, int(a.size)
+
+
+def iqm(scores) -> float:
+    """Interquartile mean over all runs and tasks (``rliable.metrics.aggregate_iqm``)."""
+    _, metrics = _rliable()
+    return float(metrics.aggregate_iqm(as_matrix(scores)))
+
+
+@contextlib.contextmanager
+def _seeded(seed: int) -> Iterator[np.random.RandomState]:
+    # rliable's independent-samples bootstrap draws from numpy's global generator
+    saved = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield np.random.RandomState(seed)
+    finally:
+        np.random.set_state(saved)
+
+
+def interval_estimates(
+    score_dict: Mapping[str, object],
+    func: Callable[..., np.ndarray],
+    reps: int = 2000,
+    seed: int = 0,
+    confidence: float = 0.95,
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """``rliable.library.get_interval_estimates`` (stratified bootstrap, percentile CIs).
+
+    Args:
+        score_dict: name -> ``[runs, tasks]`` matrix, or name -> ``(x, y)`` pair of matrices
+            for a two-sample statistic such as the probability of improvement.
+        func: aggregate returning a 1-D array (called on resampled data).
+
+    Returns:
+        ``(points, intervals)``: name -> point estimate, name -> ``[2, ...]`` (low, high).
+    """
+    library, _ = _rliable()
+    data = {
+        k: [as_matrix(x) for x in v] if isinstance(v, (tuple, list)) else as_matrix(v)
+        for k, v in score_dict.items()
+    }
+    with _seeded(seed) as rs, warnings.catch_warnings():
+        # arch deprecates the RandomState that rliable hands it; it still honours it
+        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+        return library.get_interval_estimates(
+            data, func, reps=reps, confidence_interval_size=confidence, random_state=rs
+        )
+
+
+def iqm_with_ci(
+    scores, reps: int = 2000, seed: int = 0, confidence: float = 0.95
+) -> tuple[float, float, float]:
+    """``(IQM, low, high)``: the IQM and its stratified-bootstrap confidence interval."""
+    _, metrics = _rliable()
+    points, intervals = interval_estimates(
+        {"x": scores},
+        lambda x: np.array([metrics.aggregate_iqm(x)]),
+        reps=reps,
+        seed=seed,
+        confidence=confidence,
+    )
+    lo, hi = intervals["x"][:, 0]
+    return float(points["x"][0]), float(lo), float(hi)
+
+
+def probability_of_improvement(
+    x, y, reps: int = 2000, seed: int = 0, confidence: float = 0.95
+) -> tuple[float, float, float]:
+    """``(P(X > Y), low, high)``: rliable's probability of improvement of X over Y (averaged
+    over tasks) and its stratified independent-bootstrap CI. Higher scores are better: negate
+    both for a lower-is-better metric."""
+    _, metrics = _rliable()
+    points, intervals = interval_estimates(
+        {"xy": (x, y)},
+        lambda a, b: np.array([metrics.probability_of_improvement(a, b)]),
+        reps=reps,
+        seed=seed,
+        confidence=confidence,
+    )
+    lo, hi = intervals["xy"][:, 0]
+    return float(points["xy"][0]), float(lo), float(hi)
+
+
+def _columns(columns: Mapping[str, Sequence[float]]) -> tuple[list[str], np.ndarray | None]:
+    """Finite values per task; a ``[runs, tasks]`` matrix when every task has as many runs."""
+    names = list(columns)
+    cols = [np.asarray(columns[k], dtype=float) for k in names]
+    cols = [c[np.isfinite(c)] for c in cols]
+    if cols and all(c.size == cols[0].size and c.size > 0 for c in cols):
+        return names, np.stack(cols, axis=1)
+    return names, None
+
+
+def iqm_by_task(
+    columns: Mapping[str, Sequence[float]], reps: int = 2000, seed: int = 0
+) -> dict[str, tuple[float, float, float]]:
+    """IQM and 95 % CI per task (``{task: scores over runs}``), plus ``"all"``: the IQM over
+    every run and task (stratified by task) when there are several tasks with equal run counts.
+
+    One rliable bootstrap covers every task when the run counts agree (each task is a stratum);
+    otherwise each task is bootstrapped on its own and ``"all"`` is left out. NaN scores (a run
+    whose evaluation ended no epoch) are dropped; a task with no finite score is NaN.
+    """
+    _, metrics = _rliable()
+    names, matrix = _columns(columns)
+    out: dict[str, tuple[float, float, float]] = {}
+    if matrix is not None:
+        k = len(names)
+
+        def func(m):
+            per_task = [metrics.aggregate_iqm(m[:, [j]]) for j in range(k)]
+            return np.array(per_task + ([metrics.aggregate_iqm(m)] if k > 1 else []))
+
+        points, intervals = interval_estimates({"x": matrix}, func, reps=reps, seed=seed)
+        p, ci = points["x"], intervals["x"]
+        for j, name in enumerate([*names, "all"][: len(p)]):
+            out[name] = (float(p[j]), float(ci[0, j]), float(ci[1, j]))
+        return out
+    for name in names:
+        values = np.asarray(columns[name], dtype=float)
+        values = values[np.isfinite(values)]
+        nan = float("nan")
+        out[name] = iqm_with_ci(values, reps, seed) if values.size else (nan, nan, nan)
+    return out
+
+
+def poi_by_task(
+    x_columns: Mapping[str, Sequence[float]],
+    y_columns: Mapping[str, Sequence[float]],
+    reps: int = 2000,
+    seed: int = 0,
+    overall: bool = False,
+) -> dict[str, tuple[float, float, float]]:
+    """P(X > Y) and 95 % CI per task, and with ``overall`` also ``"all"`` (rliable's average
+    over tasks) when both sides have equal run counts across tasks (X and Y may differ).
+
+    The cost is one Mann-Whitney U test per task (and one per ``"all"`` over every task) per
+    bootstrap replication, about 1 ms each on a loaded 2-core CPU; hence ``overall`` is off
+    by default."""
+    _, metrics = _rliable()
+    names = [k for k in x_columns if k in y_columns]
+    _, mx = _columns({k: x_columns[k] for k in names})
+    _, my = _columns({k: y_columns[k] for k in names})
+    out: dict[str, tuple[float, float, float]] = {}
+    if mx is not None and my is not None:
+        k = len(names)
+
+        def func(a, b):
+            per_task = [metrics.probability_of_improvement(a[:, [j]], b[:, [j]]) for j in range(k)]
+            over = [metrics.probability_of_improvement(a, b)] if overall and k > 1 else []
+            return np.array(per_task + over)
+
+        points, intervals = interval_estimates({"xy": (mx, my)}, func, reps=reps, seed=seed)
+        p, ci = points["xy"], intervals["xy"]
+        for j, name in enumerate([*names, "all"][: len(p)]):
+            out[name] = (float(p[j]), float(ci[0, j]), float(ci[1, j]))
+        return out
+    nan = float("nan")
+    for name in names:
+        x = np.asarray(x_columns[name], dtype=float)
+        y = np.asarray(y_columns[name], dtype=float)
+        x, y = x[np.isfinite(x)], y[np.isfinite(y)]
+        out[name] = (
+            probability_of_improvement(x, y, reps, seed) if x.size and y.size else (nan,) * 3
+        )
+    return out
