@@ -1,0 +1,115 @@
+"""Reproduce the paper's navigation results: the sweep, then the report (Table I and curves).
+
+    python benchmarks/reproduce.py quick                  # < 1 h on 2 cores (18 runs x 270 s)
+    python benchmarks/reproduce.py full                   # 120 runs of 500k frames (days on 2 cores)
+    python benchmarks/reproduce.py full --ray-address auto --workers 64
+    python benchmarks/reproduce.py quick --publish docs/results/paper_quick-<machine>
+    python benchmarks/reproduce.py quick --dry-run        # the runs and the stated cost
+
+The protocols are ``benchmarks/protocols/paper_quick.yaml`` and ``paper_full.yaml``; results go
+to ``runs/bench/paper_<protocol>/`` (one folder per run, resumable: rerun the same command after
+an interruption) and the report to its ``report/`` folder. ``--publish DIR`` copies the report
+(markdown, marl-eval JSON, CSV, PNG; no checkpoints) to ``DIR`` for committing, with a
+``machine.md`` describing where it ran. Extra ``key=value`` arguments change the sweep, e.g.
+``axes.seed=[0,1]`` or ``time_budget_s=120``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+PROTOCOLS = {"quick": HERE / "protocols" / "paper_quick.yaml",
+             "full": HERE / "protocols" / "paper_full.yaml"}  # fmt: skip
+PUBLISHED = ("report.md", "marl_eval.json", "results.csv", "summary.csv", "poi.csv",
+             "learning_curves.png", "iqm.png")  # fmt: skip
+
+
+def _machine_md(command: str, results: Path) -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    load = ""
+    if hasattr(os, "getloadavg"):
+        one, five, fifteen = os.getloadavg()
+        load = f", load average at publication {one:.1f} / {five:.1f} / {fifteen:.1f}"
+    return (
+        "# Where these results were made\n\n"
+        f"- command: `{command}`\n"
+        f"- machine: {platform.node()}, {cpu}, {os.cpu_count()} cores{load}\n"
+        f"- system: {platform.platform()}, Python {platform.python_version()}\n"
+        f"- results folder (not committed): `{results}`\n"
+        "- per-run details (host, versions, frames, time): `results.csv` and `report.md`\n"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("protocol", choices=sorted(PROTOCOLS), help="quick or full")
+    parser.add_argument("overrides", nargs="*", help="key=value sweep overrides")
+    parser.add_argument("--results", help="results folder (default runs/bench/paper_<protocol>)")
+    parser.add_argument("--workers", type=int, default=2, help="runs at once (default 2)")
+    parser.add_argument("--ray-address", help="a Ray cluster ('auto', 'ray://host:10001')")
+    parser.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
+    parser.add_argument("--publish", help="copy the report here (e.g. docs/results/<name>)")
+    parser.add_argument("--report-only", action="store_true", help="no training: report only")
+    parser.add_argument("--dry-run", action="store_true", help="list the runs, run nothing")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("WANDB_MODE", "offline")
+
+    from torchrl_gdq.bench.report import write_report
+    from torchrl_gdq.bench.sweep import SweepError, load_sweep, plan_runs, run_sweep
+
+    try:
+        sweep = load_sweep(PROTOCOLS[args.protocol], args.overrides)
+    except SweepError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    results = Path(args.results or Path("runs") / "bench" / sweep.name)
+    runs = plan_runs(sweep, results)
+    print(f"{sweep.name}: {len(runs)} runs into {results}\ncost: {sweep.cost}")
+    if args.dry_run:
+        for r in runs:
+            print(f"  {r.name}")
+        return 0
+    status = 0
+    if not args.report_only:
+        summary = run_sweep(
+            sweep,
+            results,
+            workers=args.workers,
+            ray_address=args.ray_address,
+            progress=not args.no_progress,
+        )
+        for name, err in summary.failed.items():
+            print(f"failed: {name}: {err}", file=sys.stderr)
+        status = 0 if summary.ok else 1
+    command = " ".join(["python benchmarks/reproduce.py", args.protocol, *args.overrides]
+                       + ([f"--results {args.results}"] if args.results else [])
+                       + ([f"--reps {args.reps}"] if args.reps != 2000 else []))  # fmt: skip
+    files = write_report(results, reps=args.reps, command=command)
+    print(f"report: {files['report.md']}")
+    if args.publish:
+        dest = Path(args.publish)
+        dest.mkdir(parents=True, exist_ok=True)
+        for name in PUBLISHED:
+            if name in files:
+                shutil.copy2(files[name], dest / name)
+        (dest / "machine.md").write_text(_machine_md(command, results))
+        print(f"published to {dest}: commit it with git add {dest}")
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
