@@ -1,0 +1,425 @@
+"""Benchmarks: rliable statistics on hand-checked arrays, the report of a fixture results folder,
+sweep planning, resume of an interrupted sweep, a tiny local sweep end to end, Ray."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from torchrl_gdq.bench import sweep as sweep_mod
+from torchrl_gdq.bench.sweep import (
+    SweepError,
+    load_sweep,
+    plan_runs,
+    run_name,
+    run_sweep,
+    sweep_from_dict,
+)
+from torchrl_gdq.cli import main as cli_main
+
+ROOT = Path(__file__).resolve().parents[1]
+PROTOCOLS = ROOT / "benchmarks" / "protocols"
+
+
+def _rliable_ok() -> str | None:
+    try:
+        from rliable import library, metrics  # noqa: F401
+    except (ImportError, TypeError) as err:
+        return f"rliable (the 'bench' extra) does not import here: {err}"
+    return None
+
+
+needs_rliable = pytest.mark.skipif(_rliable_ok() is not None, reason=str(_rliable_ok()))
+
+TINY = {
+    "env.name": "navigation",
+    "env.num_envs": 2,
+    "env.horizon": 200,
+    "frames_per_batch": 32,
+    "total_frames": 256,
+    "replay.warmup_frames": 64,
+    "replay.batch_size": 32,
+    "replay.capacity": 4096,
+    "logging.interval_frames": 64,
+    "eval.steps": 40,
+    "eval.num_envs": 1,
+    "eval.interval_frames": 0,
+    "eval.gif": False,
+    "model.num_cells": [32],
+    "checkpoint.interval_frames": 128,
+}
+
+
+def _tiny_sweep(algos=("gdq", "qmix"), seeds=(0, 1), **extra):
+    return sweep_from_dict(
+        {
+            "name": "tiny-test",
+            "base": TINY,
+            "axes": {"algo": list(algos), "n_robots": [2], "seed": list(seeds)},
+            "evaluation": {"maps": ["test"], "steps": 150, "num_envs": 2, "seed": 12345},
+            **extra,
+        }
+    )
+
+
+# --------------------------------------------------------------------------- statistics
+@needs_rliable
+def test_iqm_is_the_mean_of_the_middle_half():
+    from torchrl_gdq.bench import stats
+
+    assert stats.iqm(np.arange(1, 9)) == pytest.approx(4.5)  # mean of 3, 4, 5, 6
+    assert stats.iqm([10, 1, 2, 3, 4, 5, 6, 7, 8, -50]) == pytest.approx(4.5)  # outliers cut
+    # [runs, tasks]: the IQM is over every score of every task
+    assert stats.iqm(np.arange(1, 9).reshape(4, 2)) == pytest.approx(4.5)
+
+
+@needs_rliable
+def test_mean_std_by_hand():
+    from torchrl_gdq.bench import stats
+
+    mean, std, n = stats.mean_std([1.0, 2.0, 3.0, float("nan")])
+    assert (mean, std, n) == (2.0, 1.0, 3)  # sample std, NaN dropped
+    assert math.isnan(stats.mean_std([5.0])[1])
+
+
+@needs_rliable
+def test_bootstrap_ci_contains_the_iqm_and_is_reproducible():
+    from torchrl_gdq.bench import stats
+
+    scores = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0])
+    point, lo, hi = stats.iqm_with_ci(scores, reps=300, seed=3)
+    assert point == pytest.approx(5.5)
+    assert 1.0 <= lo < point < hi <= 10.0
+    assert stats.iqm_with_ci(scores, reps=300, seed=3) == (point, lo, hi)
+    # constant scores: a degenerate interval at the value
+    assert stats.iqm_with_ci(np.full(6, 2.5), reps=100) == pytest.approx((2.5, 2.5, 2.5))
+    # several tasks: one stratified bootstrap, per task and over all
+    by_task = stats.iqm_by_task({"n2": np.arange(1, 9), "n4": np.arange(11, 19)}, reps=200)
+    assert by_task["n2"][0] == pytest.approx(4.5) and by_task["n4"][0] == pytest.approx(14.5)
+    assert by_task["all"][0] == pytest.approx(
+        stats.iqm(np.stack([np.arange(1, 9), np.arange(11, 19)], 1))
+    )
+    for point, lo, hi in by_task.values():
+        assert lo <= point <= hi
+
+
+@needs_rliable
+def test_probability_of_improvement_by_hand():
+    from torchrl_gdq.bench import stats
+
+    separated = stats.probability_of_improvement([5.0, 6.0, 7.0], [1.0, 2.0, 3.0], reps=200)
+    assert separated == pytest.approx((1.0, 1.0, 1.0))
+    assert stats.probability_of_improvement([1.0, 2.0, 3.0], [5.0, 6.0, 7.0], reps=200)[0] == 0.0
+    assert stats.probability_of_improvement([1.0, 2.0, 3.0], [1.0, 2.0, 3.0], reps=200)[0] == 0.5
+    # 5 of the 6 pairs (x, y) have x > y
+    p, lo, hi = stats.probability_of_improvement([2.0, 3.0, 4.0], [1.0, 2.5], reps=300)
+    assert p == pytest.approx(5 / 6) and lo <= p <= hi
+    # ties count one half: x = [1, 3], y = [2, 3] -> (0 + 0 + 1 + 0.5) / 4
+    assert stats.probability_of_improvement([1.0, 3.0], [2.0, 3.0], reps=50)[0] == 0.375
+    pois = stats.poi_by_task({"a": [5, 6, 7], "b": [1, 2, 3]}, {"a": [1, 2, 3], "b": [1, 2, 3]},
+                             reps=100, overall=True)  # fmt: skip
+    assert pois["a"][0] == 1.0 and pois["b"][0] == 0.5 and pois["all"][0] == 0.75
+
+
+# --------------------------------------------------------------------------- report
+PAPER_LIKE = {  # (algo, N) -> per-seed (reward, steps, collision %, success %)
+    ("gdq", 4): [(29.0, 240.0, 0.5, 95.0), (30.0, 242.0, 0.8, 96.0), (31.0, 244.0, 1.1, 97.0)],
+    ("qmix", 4): [(25.0, 290.0, 1.0, 85.0), (26.0, 295.0, 1.5, 86.0), (27.0, 300.0, 2.0, 87.0)],
+    ("gdq", 8): [(23.0, 280.0, 16.0, 80.0), (24.0, 285.0, 17.0, 81.0), (25.0, 290.0, 18.0, 82.0)],
+    ("qmix", 8): [(17.0, 355.0, 33.0, 60.0), (18.0, 360.0, 34.0, 61.0), (19.0, 365.0, 35.0, 62.0)],
+}
+
+
+def _write_fixture(root: Path, short_run: str = "qmix-n8-s2") -> Path:
+    """A results folder as a sweep leaves it: result.json + metrics.csv per run."""
+    for (algo, n), seeds in PAPER_LIKE.items():
+        for seed, (reward, steps, coll, succ) in enumerate(seeds):
+            name = run_name(algo, n, seed)
+            run = root / name
+            run.mkdir(parents=True)
+            last = 1000 if name == short_run else 1200
+            frames = list(range(200, last + 1, 200))
+            with (run / "metrics.csv").open("w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(["frames", "time_s", "train/epochs", "train/success",
+                            "train/collision", "train/reward", "train/steps"])  # fmt: skip
+                for i, fr in enumerate(frames):
+                    s = "nan" if i == 0 else f"{succ * i / len(frames):.3f}"
+                    w.writerow([fr, i, 10 * i, s, 100 - float(s) if i else "nan", reward, steps])
+            result = {
+                "format": 1, "name": name, "env": "navigation", "algo": algo, "n_robots": n,
+                "seed": seed, "map": "train", "frames": last, "updates": 10,
+                "train_time_s": 60.0 + seed, "epochs_per_robot": 50 / n,
+                "train": {"success": succ - 5, "collision": coll + 2, "reward": reward - 1,
+                          "steps": steps, "epochs": 50.0},
+                "eval": {"test": {"success": succ, "collision": coll, "timeout": 100 - succ - coll,
+                                  "reward": reward, "steps": steps, "epochs": 40.0}},
+                "evaluation": {"maps": ["test"], "steps": 1000, "num_envs": 8, "seed": 12345},
+                "status": "started", "machine": {"host": "fixture-host", "cpu": "Test CPU",
+                                                 "cores": 2},
+                "config": {"total_frames": last, "time_budget_s": 0.0},
+            }  # fmt: skip
+            (run / "result.json").write_text(json.dumps(result))
+    (root / "unfinished-run").mkdir()  # no result.json: not in the report
+    (root / "unfinished-run" / "metrics.csv").write_text("frames\n1\n")
+    return root
+
+
+@needs_rliable
+def test_report_from_a_fixture_results_folder(tmp_path):
+    from torchrl_gdq.bench.report import write_report
+
+    results = _write_fixture(tmp_path / "results")
+    files = write_report(results, reps=200, command="torchrl-gdq report fixture")
+    out = results / "report"
+    for name in ("marl_eval.json", "results.csv", "summary.csv", "poi.csv", "report.md",
+                 "learning_curves.png", "iqm.png"):  # fmt: skip
+        assert files[name] == out / name and (out / name).is_file(), name
+    for png in ("learning_curves.png", "iqm.png"):
+        data = (out / png).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000, png
+
+    # marl-eval JSON: env -> task -> algo -> seed_k -> step_k / absolute_metrics
+    data = json.loads((out / "marl_eval.json").read_text())
+    assert list(data) == ["navigation"]
+    assert set(data["navigation"]) == {"n4", "n8"}
+    assert set(data["navigation"]["n4"]) == {"gdq", "qmix"}
+    seeds = data["navigation"]["n8"]["qmix"]
+    assert set(seeds) == {"seed_0", "seed_1", "seed_2"}
+    run = data["navigation"]["n4"]["gdq"]["seed_1"]
+    assert run["absolute_metrics"]["return"] == [30.0]
+    assert run["absolute_metrics"]["steps"] == [242.0]
+    assert run["absolute_metrics"]["collision"] == [0.8]
+    assert run["step_1"]["step_count"] == 400 and run["step_1"]["success"] == [pytest.approx(16.0)]
+    # every run of a task has the same steps: the grid of the shortest run (qmix-n8-s2, 5 rows)
+    for algo in ("gdq", "qmix"):
+        for seed_run in data["navigation"]["n8"][algo].values():
+            steps = [k for k in seed_run if k.startswith("step_")]
+            assert len(steps) == 5 and seed_run["step_4"]["step_count"] == 1000
+            assert set(seed_run["step_0"]) == {"step_count", "return", "success", "collision",
+                                               "steps"}  # fmt: skip
+    assert len([k for k in data["navigation"]["n4"]["gdq"]["seed_0"] if k.startswith("step_")]) == 6
+
+    # Table I layout: our mean ± std beside the paper's
+    md = (out / "report.md").read_text()
+    assert "torchrl-gdq report fixture" in md and "Test CPU" in md
+    assert (
+        "| GDQ | 4 | 30.0 ± 1.0 | 30.1 ± 2.7 | 242 ± 2 | 242 ± 18 | 0.8 ± 0.3 | 0.8 ± 1.8 |" in md
+    )
+    assert (
+        "| QMIX | 8 | 18.0 ± 1.0 | 18.2 ± 3.9 | 360 ± 5 | 361 ± 29 | 34.0 ± 1.0 | 34.2 ± 4.1 |"
+        in md
+    )
+    assert "unfinished-run" not in md
+    assert "![learning_curves](learning_curves.png)" in md
+
+    # summary: IQM of 3 seeds (rliable trims none of 3) with a CI around it
+    summary = list(csv.DictReader((out / "summary.csv").open()))
+    row = next(r for r in summary if (r["algo"], r["task"], r["metric"]) == ("gdq", "n4", "reward"))
+    assert float(row["iqm"]) == pytest.approx(30.0) and float(row["mean"]) == pytest.approx(30.0)
+    assert float(row["iqm_ci_low"]) <= 30.0 <= float(row["iqm_ci_high"])
+    assert any(r["task"] == "all" for r in summary)
+    # GDQ beats QMIX on every seed pair (higher reward, fewer steps and collisions) -> P = 1,
+    # except collisions at N = 4: GDQ's 1.1 % is above QMIX's 1.0 % -> 8 of 9 pairs
+    poi = list(csv.DictReader((out / "poi.csv").open()))
+    assert {(r["other"], r["task"], r["metric"]) for r in poi} == {
+        ("qmix", t, m) for t in ("n4", "n8") for m in ("reward", "steps", "collision")
+    }
+    p = {(r["task"], r["metric"]): float(r["probability"]) for r in poi}
+    assert p.pop(("n4", "collision")) == pytest.approx(8 / 9)
+    assert set(p.values()) == {1.0}
+    assert {r["better_is"] for r in poi if r["metric"] == "collision"} == {"lower"}
+
+
+@needs_rliable
+def test_cli_report(tmp_path, capsys):
+    results = _write_fixture(tmp_path / "results")
+    assert cli_main(["report", str(results), "--reps", "100", "--out", str(tmp_path / "r"),
+                     "--x", "epochs"]) == 0  # fmt: skip
+    printed = capsys.readouterr().out
+    assert "| GDQ | 8 | 24.0 ± 1.0 | 24.3 ± 2.8 |" in printed
+    assert (tmp_path / "r" / "report.md").is_file()
+    assert cli_main(["report", str(tmp_path / "empty")]) == 2
+    assert "no finished run" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- sweep files
+def test_protocols_plan_the_paper_runs():
+    quick = load_sweep(PROTOCOLS / "paper_quick.yaml")
+    full = load_sweep(PROTOCOLS / "paper_full.yaml")
+    q, f = plan_runs(quick, "r"), plan_runs(full, "r")
+    assert len(q) == 2 * 3 * 3 and {r.algo for r in q} == {"gdq", "qmix"}
+    assert len(f) == 4 * 3 * 10 and {r.algo for r in f} == {"gdq", "qmix", "vdn", "iql"}
+    assert {r.n_robots for r in f} == {2, 4, 8} and {r.seed for r in f} == set(range(10))
+    assert quick.cost and full.cost  # each states what it costs
+    assert quick.base["time_budget_s"] > 0
+    # every run evaluates on the unseen map with the same goal sequence
+    assert {(r.evaluation.maps, r.evaluation.seed) for r in f} == {(("test",), 12345)}
+    assert f[0].name == "gdq-n2-s0" and Path(f[0].run_dir) == Path("r") / "gdq-n2-s0"
+
+
+def test_sweep_file_errors_name_the_problem():
+    with pytest.raises(SweepError, match="run gdq-n2-s0: algo.n_step=0"):
+        sweep_from_dict({"base": {**TINY, "algo.n_step": 0}, "axes": {"n_robots": [2]},
+                         "evaluation": {"steps": 10}})  # fmt: skip
+    with pytest.raises(SweepError, match="unknown axes"):
+        sweep_from_dict({"axes": {"lr": [1]}})
+    with pytest.raises(SweepError, match="which an axis sets"):
+        sweep_from_dict({"base": {"seed": 3}})
+    with pytest.raises(SweepError, match="not in axes.n_robots"):
+        sweep_from_dict({"axes": {"n_robots": [2]}, "per_value": {"n_robots": {8: {}}}})
+    with pytest.raises(SweepError, match="does not exist"):
+        load_sweep("no/such/file.yaml")
+    # overrides: axes, evaluation, and config keys for every run
+    s = load_sweep(PROTOCOLS / "paper_quick.yaml", ["axes.seed=[7]", "evaluation.steps=99",
+                                                     "optim.lr=0.001"])  # fmt: skip
+    assert s.axes["seed"] == [7] and s.evaluation.steps == 99 and s.base["optim.lr"] == 0.001
+    assert run_name("gdq", 4, 1, "maps/corridor.json") == "gdq-n4-s1-corridor"
+
+
+def test_ray_address_without_ray_is_a_clear_error(tmp_path, monkeypatch):
+    if importlib.util.find_spec("ray") is not None:
+        pytest.skip("ray is installed: test_ray_local_cluster covers the Ray path")
+    with pytest.raises(SweepError, match="needs Ray, which is not installed"):
+        run_sweep(_tiny_sweep(algos=("gdq",), seeds=(0,)), tmp_path, ray_address="auto",
+                  progress=False)  # fmt: skip
+
+
+# --------------------------------------------------------------------------- sweeps that run
+def test_interrupted_sweep_resumes_and_skips(tmp_path, monkeypatch):
+    """A finished run is skipped (its result.json untouched), a run killed after a checkpoint
+    is continued from it (not restarted) and ends exactly as it would have."""
+    sweep = _tiny_sweep(algos=("gdq",), seeds=(0, 1), keep_checkpoints="all",
+                        keep_final_buffer=True)  # fmt: skip
+    first = run_sweep(sweep, tmp_path, workers=0, progress=False)
+    assert first.ok and first.started == ["gdq-n2-s0", "gdq-n2-s1"]
+    done, killed = tmp_path / "gdq-n2-s0", tmp_path / "gdq-n2-s1"
+    mtime = (done / "result.json").stat().st_mtime_ns
+    before = json.loads((killed / "result.json").read_text())
+    # kill gdq-n2-s1 after its checkpoint at 128 frames: no result, no later checkpoint
+    (killed / "result.json").unlink()
+    shutil.rmtree(killed / "ckpt-0000000256")
+    (killed / "latest").write_text("ckpt-0000000128\n")
+
+    calls = {"init": 0}
+    original_init = sweep_mod._trainer_class
+
+    def counting():
+        cls = original_init()
+        init = cls.__init__
+
+        def __init__(self, *a, **k):
+            calls["init"] += 1
+            init(self, *a, **k)
+
+        cls.__init__ = __init__
+        return cls
+
+    monkeypatch.setattr(sweep_mod, "_trainer_class", counting)
+    second = run_sweep(sweep, tmp_path, workers=0, progress=False)
+    assert second.skipped == ["gdq-n2-s0"] and second.resumed == ["gdq-n2-s1"]
+    assert second.started == [] and calls["init"] == 1  # one Trainer: the resumed one
+    assert (done / "result.json").stat().st_mtime_ns == mtime
+    after = json.loads((killed / "result.json").read_text())
+    assert after["status"] == "resumed" and after["resumed_from"] == 128
+    assert after["frames"] == before["frames"] == 256 and after["updates"] == before["updates"]
+    # bit-exact resume: the same training metrics and the same unseen-map evaluation
+    assert repr(after["train"]) == repr(before["train"])
+    assert repr(after["eval"]) == repr(before["eval"])
+    # a third call has nothing to do; a changed config is refused, not mixed in
+    third = run_sweep(sweep, tmp_path, workers=0, progress=False)
+    assert third.skipped == ["gdq-n2-s0", "gdq-n2-s1"]
+    other = _tiny_sweep(algos=("gdq",), seeds=(0, 1), base={**TINY, "optim.lr": 0.01})
+    with pytest.raises(SweepError, match="optim"):
+        run_sweep(other, tmp_path, workers=0, progress=False)
+
+
+def test_run_killed_before_its_first_checkpoint_starts_afresh(tmp_path):
+    sweep = _tiny_sweep(algos=("iql",), seeds=(0,))
+    run = tmp_path / "iql-n2-s0"
+    run.mkdir()
+    (run / "config.yaml").write_text("stale: true\n")
+    (run / "metrics.csv").write_text("frames\n32\n")
+    summary = run_sweep(sweep, tmp_path, workers=0, progress=False)
+    assert summary.started == ["iql-n2-s0"]
+    result = json.loads((run / "result.json").read_text())
+    assert result["frames"] == 256 and "stale" not in (run / "config.yaml").read_text()
+    # keep_checkpoints=last, keep_final_buffer=false: one checkpoint, without its buffer
+    assert [p.name for p in run.glob("ckpt-*")] == ["ckpt-0000000256"]
+    assert not (run / "ckpt-0000000256" / "buffer").exists()
+    from torchrl_gdq.train import evaluate_checkpoint
+
+    assert evaluate_checkpoint(run, steps=20, num_envs=1)["epochs"] >= 0  # still loads
+
+
+def test_tiny_local_sweep_end_to_end(tmp_path):
+    """2 algorithms x 2 seeds in 2 spawned worker processes, then the report."""
+    seen = []
+    summary = run_sweep(_tiny_sweep(), tmp_path, workers=2, progress=False, on_result=seen.append)
+    assert summary.ok, summary.failed
+    names = {"gdq-n2-s0", "qmix-n2-s0", "gdq-n2-s1", "qmix-n2-s1"}
+    assert set(summary.started) == names and {o["name"] for o in seen} == names
+    for name in names:
+        result = json.loads((tmp_path / name / "result.json").read_text())
+        assert result["frames"] == 256 and result["algo"] == name.split("-")[0]
+        assert result["config"]["seed"] == int(name[-1]) and result["config"]["threads"] == 1
+        assert result["evaluation"]["seed"] == 12345 and "test" in result["eval"]
+        assert (tmp_path / name / "metrics.csv").is_file()
+    # the same eval seed gives the same goals: evaluating one checkpoint twice agrees exactly
+    from torchrl_gdq.train import evaluate_checkpoint
+
+    again = evaluate_checkpoint(tmp_path / "gdq-n2-s0", map="test", steps=150, num_envs=2,
+                                seed=12345)  # fmt: skip
+    stored = json.loads((tmp_path / "gdq-n2-s0" / "result.json").read_text())["eval"]["test"]
+    assert repr({k: float(v) for k, v in again.items()}) == repr(stored)
+    if _rliable_ok() is None:
+        from torchrl_gdq.bench.report import write_report
+
+        files = write_report(tmp_path, reps=100)
+        data = json.loads(files["marl_eval.json"].read_text())
+        assert set(data["navigation"]["n2"]) == {"gdq", "qmix"}
+        assert "| GDQ | 2 |" in files["report.md"].read_text()
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None,
+                    reason="ray is not installed (optional: pip install ray)")  # fmt: skip
+def test_ray_local_cluster(tmp_path):
+    summary = run_sweep(_tiny_sweep(algos=("gdq",), seeds=(0, 1)), tmp_path, workers=2,
+                        ray_address="local", progress=False)  # fmt: skip
+    assert summary.ok, summary.failed
+    assert set(summary.started) == {"gdq-n2-s0", "gdq-n2-s1"}
+    assert (tmp_path / "gdq-n2-s1" / "result.json").is_file()
+
+
+@needs_rliable
+def test_reproduce_script_dry_run_and_publish(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("reproduce", ROOT / "benchmarks" / "reproduce.py")
+    reproduce = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(reproduce)
+    assert reproduce.main(["quick", "--dry-run"]) == 0
+    assert "18 runs" in capsys.readouterr().out
+    results = _write_fixture(tmp_path / "results")
+    publish = tmp_path / "docs" / "results" / "fixture"
+    argv = ["full", "--results", str(results), "--report-only", "--reps", "50",
+            "--publish", str(publish)]  # fmt: skip
+    assert reproduce.main(argv) == 0
+    for name in ("report.md", "marl_eval.json", "results.csv", "learning_curves.png", "machine.md"):
+        assert (publish / name).is_file(), name
+    assert "python benchmarks/reproduce.py full" in (publish / "machine.md").read_text()
+    assert not list(publish.glob("**/ckpt-*"))
+
+
+def test_cli_bench_dry_run_and_errors(tmp_path, capsys):
+    assert cli_main(["bench", str(PROTOCOLS / "paper_full.yaml"), "--dry-run",
+                     "--results", str(tmp_path)]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert "120 runs" in out and "iql-n8-s9" in out and "cost:" in out
+    assert cli_main(["bench", str(PROTOCOLS / "tiny.yaml"), "algo.n_step=0", "--dry-run"]) == 2
+    assert "algo.n_step=0" in capsys.readouterr().err
