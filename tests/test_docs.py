@@ -40,8 +40,8 @@ def _missing_docs_packages() -> list[str]:
     return missing
 
 
-needs_mkdocs = pytest.mark.skipif(
-    bool(_missing_docs_packages()),
+needs_mkdocs = pytest.mark.skipif(  # CI installs the docs extra: there a missing one fails
+    bool(_missing_docs_packages()) and os.environ.get("CI") != "true",
     reason=f"docs packages not installed ({', '.join(_missing_docs_packages())}): "
     "pip install -e '.[docs]'",
 )

@@ -202,7 +202,8 @@ class Trainer:
     def save(self, name: str | None = None) -> Path:
         """Write a checkpoint of everything needed to resume bit-for-bit."""
         name = name or f"ckpt-{self.frames:010d}"
-        write = self.buffer.dumps if self.cfg.checkpoint.keep_buffer else None
+        keep = self.cfg.checkpoint.keep_buffer and len(self.buffer) > 0
+        write = self.buffer.dumps if keep else None
         return save_checkpoint(self.run_dir, name, self.state_dict(), write)
 
     # ------------------------------------------------------------------ loop
