@@ -571,3 +571,14 @@ def test_state_dict_resumes_bit_exactly():
     wrong = MultiRobotNavEnv(num_envs=2, n_robots=4)
     with pytest.raises(ValueError, match="num_envs"):
         wrong.load_state_dict(state)
+
+
+def test_action_spec_rand_is_vectorised_and_in_spec():
+    env = MultiRobotNavEnv(num_envs=64, n_robots=8, seed=0)
+    spec = env.full_action_spec["agents", "action"]
+    a = spec.rand()
+    assert a.shape == (64, 8, 2) and a.dtype == torch.int64 and spec.is_in(a)
+    counts = torch.bincount(a.flatten(), minlength=5)
+    assert counts.numel() == 5 and (counts > 0.15 * a.numel() / 5).all()
+    assert spec.rand((3,)).shape == (3, 64, 8, 2)
+    assert type(spec.clone()) is type(spec)

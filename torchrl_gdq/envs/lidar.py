@@ -14,10 +14,11 @@ For a ray of unit direction ``d`` from the robot centre (the origin of its frame
   is the largest score.
 * boxes contribute only their two faces that look at the robot (the other two can never be hit
   first from outside), so a box costs two segments;
-* a circle of centre ``c`` and radius ``R`` is hit at ``1/t = (b + sqrt(b^2 - c2)) / c2`` with
-  ``b = d . c`` and ``c2 = |c|^2 - R^2`` when ``b^2 >= c2``; a robot never sees itself
-  (``c2 < 0`` gives a negative score), nor a circle it overlaps;
-* the room walls are hit at ``max(d_x / (x_max - x), d_x / (x_min - x))`` (and the same in y).
+* a circle of centre ``c`` and radius ``R`` is hit at ``1/t = (b + sqrt(R^2 - h^2)) / c2`` with
+  ``b = d . c``, ``h = cross(d, c)`` and ``c2 = |c|^2 - R^2`` when ``h^2 <= R^2``; a robot sees
+  the other robots of its room, not itself, and not a circle it overlaps (``c2 < 0`` gives a
+  negative score);
+* the room walls are hit at ``1/t = (d . n) / h`` (outward normal ``n``, distance ``h``).
 
 The answers equal :mod:`torchrl_gdq.envs.geometry`'s exact ray functions for a robot centre in
 free space; in a collision state (centre inside an obstacle or another robot) the scan is
@@ -94,6 +95,7 @@ class Lidar:
         # amortise torch's per-op cost, small enough to stay in cache on CPU
         self.setup_rows = 8192 if dev.type == "cpu" else 2**22
         self._buffers: dict[str, Tensor] = {}
+        self._other_idx: dict[tuple[int, str], Tensor] = {}
         s = scene
         self._n_seg = int(s.seg_a.shape[0]) + 2 * int(s.box_center.shape[0])
         self._n_circ = int(s.circle_center.shape[0])
@@ -121,11 +123,11 @@ class Lidar:
         self.compile = bool(compile)
         self._compiled = None
         self._compiled_shapes: set[tuple[int, int]] = set()
-        self.max_compiled_shapes = 2
+        self.max_compiled_shapes = 1
 
     def rows_per_chunk(self, n_robots: int) -> int:
         """Robots per chunk of the ray-expanded work (about ``chunk_elems`` floats each)."""
-        per_robot = self.n_rays * (3 * self._n_seg + 2 * (self._n_circ + n_robots))
+        per_robot = self.n_rays * (3 * self._n_seg + 3 * (self._n_circ + n_robots - 1))
         return max(1, self.chunk_elems // max(per_robot, 1))
 
     def scan(self, pos: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
@@ -133,18 +135,37 @@ class Lidar:
         B, N = pos.shape[:2]
         if self.compile and self._use_compiled(B, N):
             return self._compiled(pos, cos, sin)
-        envs = max(1, self.setup_rows // N)
-        if envs >= B:
-            return self._scan(pos, cos, sin)
-        out = torch.empty(B, N, self.n_rays, dtype=pos.dtype, device=pos.device)
-        for b0 in range(0, B, envs):
-            b1 = min(B, b0 + envs)
-            out[b0:b1] = self._scan(pos[b0:b1], cos[b0:b1], sin[b0:b1])
+        others = pos[:, self._others(N, pos.device)]  # [B,N,N-1,2]
+        M = B * N
+        return self.scan_rows(
+            pos.reshape(M, 2), cos.reshape(M), sin.reshape(M), others.reshape(M, N - 1, 2)
+        ).view(B, N, self.n_rays)
+
+    def scan_robots(
+        self, pos: Tensor, cos: Tensor, sin: Tensor, env: Tensor, robot: Tensor
+    ) -> Tensor:
+        """Ranges ``[P, K]`` of the robots ``(env[p], robot[p])`` only (the other robots of
+        their rooms are still seen); ``pos`` ``[B, N, 2]``, ``cos`` / ``sin`` ``[B, N]``."""
+        N = pos.shape[1]
+        others = pos[env.unsqueeze(-1), self._others(N, pos.device)[robot]]  # [P,N-1,2]
+        return self.scan_rows(pos[env, robot], cos[env, robot], sin[env, robot], others)
+
+    def scan_rows(self, p: Tensor, cos: Tensor, sin: Tensor, others: Tensor) -> Tensor:
+        """Ranges ``[M, K]`` for ``M`` robots at ``p`` ``[M, 2]`` (heading cos/sin ``[M]``) that
+        also see the robots at ``others`` ``[M, R, 2]``; eager, in cache-sized chunks."""
+        M = p.shape[0]
+        step = max(1, self.setup_rows)
+        if step >= M:
+            return self._scan(p, cos, sin, others)
+        out = torch.empty(M, self.n_rays, dtype=p.dtype, device=p.device)
+        for m0 in range(0, M, step):
+            m1 = min(M, m0 + step)
+            out[m0:m1] = self._scan(p[m0:m1], cos[m0:m1], sin[m0:m1], others[m0:m1])
         return out
 
     def _use_compiled(self, B: int, N: int) -> bool:
-        """Compiles for the first ``max_compiled_shapes`` batch shapes seen (the env's full
-        batch); other shapes (partial refreshes) run eagerly instead of recompiling."""
+        """Compiles for the first batch shape seen (the env's full batch, observed at its
+        first reset); other shapes (partial refreshes) run eagerly instead of recompiling."""
         if (B, N) not in self._compiled_shapes:
             if len(self._compiled_shapes) >= self.max_compiled_shapes:
                 return False
@@ -168,31 +189,33 @@ class Lidar:
             o = w[..., 0:1] * D[0] + w[..., 1:2] * D[1]  # [M,3,S,K]
             score = torch.minimum(o[:, 0], torch.minimum(o[:, 1], o[:, 2])).amax(1)
             best = torch.maximum(best, score)
-        w, inv_c2, r2 = self._circle_weights(pos, p, c, sn)
-        o = w[..., 0:1] * D[0] + w[..., 1:2] * D[1]  # [M,2,C,K], scaled by sqrt(BIG)
-        b, h = o[:, 0], o[:, 1]
-        pen = r2 - h * h
-        inv = (pen.clamp(min=1e-30).sqrt() + b) * inv_c2
-        best = torch.maximum(best, torch.minimum(inv, pen).amax(1))
+        others = pos[:, self._others(N, pos.device)].reshape(M, N - 1, 2)
+        w, inv_c2, r2 = self._circle_weights(others, p, c, sn)
+        if w.shape[2]:
+            o = w[..., 0:1] * D[0] + w[..., 1:2] * D[1]  # [M,2,C,K], scaled by sqrt(BIG)
+            b, h = o[:, 0], o[:, 1]
+            pen = r2 - h * h
+            inv = (pen.clamp(min=1e-30).sqrt() + b) * inv_c2
+            best = torch.maximum(best, torch.minimum(inv, pen).amax(1))
         return best.reciprocal().view(B, N, self.n_rays)
 
-    def _scan(self, pos: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
-        B, N = pos.shape[:2]
-        M = B * N
+    def _scan(self, p: Tensor, cos: Tensor, sin: Tensor, others: Tensor) -> Tensor:
+        M = p.shape[0]
+        N = others.shape[1] + 1
         D = self.basis
         c = cos.reshape(M, 1)
         sn = sin.reshape(M, 1)
-        p = pos.reshape(M, 1, 2)
+        p = p.reshape(M, 1, 2)
         best = self._room(p, c, sn)  # [M,K] inverse distances
         w_seg = self._segment_weights(p, c, sn) if self._n_seg else None  # [M,3,S,2]
-        w_circ, inv_c2, r2 = self._circle_weights(pos, p, c, sn)  # [M,2,C,2], [M,C,1], [C,1]
+        w_circ, inv_c2, r2 = self._circle_weights(others, p, c, sn)  # [M,2,C,2], [M,C,1], [C,1]
         step = self.rows_per_chunk(N)
         S = w_seg.shape[2] if w_seg is not None else 0
         C = w_circ.shape[2]
         K = self.n_rays
-        seg_buf = self._buffer("seg", min(step, M) * 3 * S * K, pos)
-        circ_buf = self._buffer("circ", min(step, M) * 2 * C * K, pos)
-        pen_buf = self._buffer("pen", min(step, M) * C * K, pos)
+        seg_buf = self._buffer("seg", min(step, M) * 3 * S * K, p)
+        circ_buf = self._buffer("circ", min(step, M) * 2 * C * K, p)
+        pen_buf = self._buffer("pen", min(step, M) * C * K, p)
         for m0 in range(0, M, step):
             m1 = min(M, m0 + step)
             rows = m1 - m0
@@ -204,6 +227,8 @@ class Lidar:
                 cone = torch.minimum(o[:, 1], o[:, 2], out=o[:, 1])
                 score = torch.minimum(o[:, 0], cone, out=o[:, 0])
                 torch.maximum(view, score.amax(1), out=view)
+            if not C:
+                continue
             o = circ_buf[: rows * 2 * C * K].view(rows * 2 * C, K)
             torch.mm(w_circ[m0:m1].view(-1, 2), D, out=o)
             o = o.view(rows, 2, C, K)
@@ -214,7 +239,7 @@ class Lidar:
             inv = torch.clamp(pen, min=1e-30, out=h).sqrt_().add_(b).mul_(inv_c2[m0:m1])
             score = torch.minimum(inv, pen, out=inv)
             torch.maximum(view, score.amax(1), out=view)
-        return best.reciprocal_().view(B, N, self.n_rays)
+        return best.reciprocal_()
 
     def _buffer(self, name: str, numel: int, like: Tensor) -> Tensor:
         """A scratch buffer kept between calls (fresh large allocations page-fault on CPU)."""
@@ -279,19 +304,19 @@ class Lidar:
         )  # [M,S,6]
         return w.view(M, -1, 3, 2).transpose(1, 2).contiguous()  # [M,3,S,2]
 
-    def _circle_weights(self, pos: Tensor, p: Tensor, c: Tensor, sn: Tensor):
+    def _circle_weights(self, others: Tensor, p: Tensor, c: Tensor, sn: Tensor):
         """Coefficients of ``b = d . c`` and ``h = cross(d, c)`` per robot and circle
-        (static circles, then the env's robots), both scaled by ``sqrt(BIG)``: ``[M, 2, C, 2]``;
-        ``1 / (c2 sqrt(BIG))`` ``[M, C, 1]``; ``BIG R^2`` ``[C, 1]``. Then
-        ``BIG (R^2 - h^2) = BIG R^2 - h'^2`` is the hit test scaled for the miss penalty, and
-        ``(sqrt(that) + b') / (c2 sqrt(BIG))`` the inverse distance."""
+        (static circles, then the other robots ``others`` ``[M, R, 2]``), both scaled by
+        ``sqrt(BIG)``: ``[M, 2, C, 2]``; ``1 / (c2 sqrt(BIG))`` ``[M, C, 1]``; ``BIG R^2``
+        ``[C, 1]``. Then ``BIG (R^2 - h^2) = BIG R^2 - h'^2`` is the hit test scaled for the
+        miss penalty, and ``(sqrt(that) + b') / (c2 sqrt(BIG))`` the inverse distance."""
         s = self.scene
-        B, N = pos.shape[:2]
-        M = B * N
-        rob = pos.unsqueeze(1).expand(B, N, N, 2).reshape(M, N, 2)  # each robot sees its env
-        centers = torch.cat((s.circle_center.expand(M, -1, 2), rob), 1) if self._n_circ else rob
+        M, R = others.shape[:2]
+        centers = (
+            torch.cat((s.circle_center.expand(M, -1, 2), others), 1) if self._n_circ else others
+        )
         rel = self._to_frame(centers - p, c, sn)  # [M,C,2]
-        r2 = self._circ_r2.new_full((N,), self.robot_radius**2)
+        r2 = self._circ_r2.new_full((R,), self.robot_radius**2)
         if self._n_circ:
             r2 = torch.cat((self._circ_r2, r2))
         c2 = (rel * rel).sum(-1) - r2
@@ -300,6 +325,16 @@ class Lidar:
         rx, ry = rel[..., 0], rel[..., 1]
         w = torch.stack((torch.stack((rx, ry), -1), torch.stack((ry, -rx), -1)), 1)  # [M,2,C,2]
         return w, inv_c2, (r2 * _BIG).unsqueeze(-1)
+
+    def _others(self, N: int, device) -> Tensor:
+        """``[N, N-1]``: for each robot, the indices of the other robots."""
+        key = (N, str(device))
+        if key not in self._other_idx:
+            idx = torch.arange(N, device=device)
+            self._other_idx[key] = idx.expand(N, N)[
+                ~torch.eye(N, dtype=torch.bool, device=device)
+            ].view(N, N - 1)
+        return self._other_idx[key]
 
     @staticmethod
     def _to_frame(rel: Tensor, c: Tensor, s: Tensor) -> Tensor:

@@ -37,7 +37,7 @@ from torchrl_gdq.envs.geometry import wrap_angle
 from torchrl_gdq.envs.lidar import Lidar, lidar_angles
 from torchrl_gdq.envs.maps import Map
 
-__all__ = ["MultiRobotNavEnv", "NestedResetMixin"]
+__all__ = ["BranchActionSpec", "MultiRobotNavEnv", "NestedResetMixin"]
 
 ROBOT_RADIUS = 0.105
 DT = 0.05
@@ -50,6 +50,23 @@ MAX_RANGE = 3.5
 OBS_DIM = N_RAYS + 2
 STATE_PER_ROBOT = 3 + 2 + OBS_DIM
 COLLISION_TOLERANCE = 1e-5  # contact within 10 µm counts as a collision (float32 safety)
+
+
+class BranchActionSpec(MultiCategorical):
+    """``MultiCategorical`` whose ``rand()`` draws every entry in one call.
+
+    torchrl 0.15's ``MultiCategorical.rand`` calls ``torch.randint`` once per element of the
+    batch (16k calls per step for 1024 envs x 8 robots, 5x the cost of the env's step), which
+    also slows ``rand_step`` and a Collector's default random policy down.
+    """
+
+    def rand(self, shape: torch.Size | None = None) -> Tensor:
+        if self.mask is not None:
+            return super().rand(shape)
+        shape = torch.Size(()) if shape is None else torch.Size(shape)
+        n = self.nvec.to(device=self.device, dtype=torch.float32)
+        u = torch.rand((*shape, *self.shape), device=self.device)
+        return torch.minimum((u * n).floor_(), n - 1).to(self.dtype)
 
 
 class NestedResetMixin:
@@ -278,7 +295,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         if self.flat_actions:
             action = Categorical(25, shape=(B, N), dtype=torch.int64, device=dev)
         else:
-            action = MultiCategorical([5, 5], shape=(B, N, 2), dtype=torch.int64, device=dev)
+            action = BranchActionSpec([5, 5], shape=(B, N, 2), dtype=torch.int64, device=dev)
         self.action_spec = Composite(
             {g: Composite(action=action, shape=(B, N), device=dev)}, shape=(B,), device=dev
         )
@@ -570,10 +587,11 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         """Recomputes the observation (and restarts the history) of ``robots`` ``[B, N]`` only;
         the other robots keep the observation of the last step, so that a transition's next
         observation stays the robot's observation at the following step."""
-        envs = robots.any(-1).nonzero().squeeze(-1)
-        new = self._observe(envs)
-        keep = self.obs[envs]
-        self.obs = self.obs.index_put((envs,), torch.where(robots[envs].unsqueeze(-1), new, keep))
+        b, i = robots.nonzero(as_tuple=True)
+        if b.numel() == self.num_envs * self.n_robots:
+            self.obs = self._observe()
+        else:
+            self.obs = self.obs.index_put((b, i), self._observe_robots(b, i))
         if self.hist is not None:
             self._restart_history(robots)
 
@@ -720,13 +738,19 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         d2 = d2.masked_fill(self._eye, math.inf)
         return hit | (d2 < (2 * r) ** 2).any(-1)
 
-    def _observe(self, envs: Tensor | None = None) -> Tensor:
-        """Observations ``[B, N, 35]`` of all robots (of the rooms ``envs`` only, if given)."""
-        pos, theta, goal = self.pos, self.theta, self.goal
-        if envs is not None:
-            pos, theta, goal = pos[envs], theta[envs], goal[envs]
-        c, s = torch.cos(theta), torch.sin(theta)
-        ranges = self.lidar.scan(pos, c, s)
+    def _observe(self) -> Tensor:
+        """Observations ``[B, N, 35]`` of all robots."""
+        c, s = torch.cos(self.theta), torch.sin(self.theta)
+        ranges = self.lidar.scan(self.pos, c, s)
+        return self._assemble(ranges, self.pos, self.theta, self.goal)
+
+    def _observe_robots(self, b: Tensor, i: Tensor) -> Tensor:
+        """Observations ``[P, 35]`` of the robots ``(b[p], i[p])`` only."""
+        c, s = torch.cos(self.theta), torch.sin(self.theta)
+        ranges = self.lidar.scan_robots(self.pos, c, s, b, i)
+        return self._assemble(ranges, self.pos[b, i], self.theta[b, i], self.goal[b, i])
+
+    def _assemble(self, ranges: Tensor, pos: Tensor, theta: Tensor, goal: Tensor) -> Tensor:
         if self.lidar_noise > 0:
             noise = torch.randn(ranges.shape, generator=self._gen, device=self.device)
             ranges = ranges + self.lidar_noise * noise
