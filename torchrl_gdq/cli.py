@@ -110,8 +110,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     for name, err in summary.failed.items():
         print(f"  failed: {name}: {err} (see {results / name / 'error.json'})", file=sys.stderr)
     if args.report and any((Path(r.run_dir) / "result.json").is_file() for r in runs):
-        from torchrl_gdq.bench.report import write_report
-
+        try:
+            from torchrl_gdq.bench.report import write_report
+        except ImportError as err:
+            print(f"torchrl-gdq: error: no report: {err}", file=sys.stderr)
+            return 1
         command = f"torchrl-gdq report {results}" + (
             f" --reps {args.reps}" if args.reps != 2000 else ""
         )

@@ -379,23 +379,25 @@ def _markdown(results_dir, runs, algos, tasks, n_of, scores, iqms, pois, ref, ev
     lines = [f"# {info.get('name', results_dir.name)}: results", ""]
     if info.get("description"):
         lines += [str(info["description"]).strip(), ""]
-    lines += [f"Made with `{command}` on {time.strftime('%Y-%m-%d')}."]
+    lines += [f"- Made with `{command}` on {time.strftime('%Y-%m-%d')}."]
     if planned is not None:
         missing = [n for n in planned if n not in done]
-        lines += [f"Finished runs: {len(done)} of the {len(planned)} the sweep plans"
+        lines += [f"- Finished runs: {len(done)} of the {len(planned)} the sweep plans"
                   + (f" (not finished: {', '.join(missing)})." if missing else ".")]  # fmt: skip
     else:
-        lines += [f"Finished runs: {len(done)}."]
+        lines += [f"- Finished runs: {len(done)}."]
     if info.get("cost"):
-        lines += [f"Stated cost of the sweep: {str(info['cost']).strip()}"]
+        lines += [f"- Stated cost of the sweep: {str(info['cost']).strip()}"]
     machines = {}
     for r in runs:
         m = r.get("machine", {})
         machines[m.get("host")] = m
     for host, m in machines.items():
-        lines += [f"Machine `{host}`: {m.get('cpu')}, {m.get('cores')} cores, "
+        lines += [f"- Machine `{host}`: {m.get('cpu')}, {m.get('cores')} cores, "
                   f"{m.get('platform')}; Python {m.get('python')}, torch {m.get('torch')}, "
                   f"torchrl {m.get('torchrl')}, torchrl_gdq {m.get('torchrl_gdq')}."]  # fmt: skip
+    commits = sorted({str(r.get("machine", {}).get("git", "unknown")) for r in runs})
+    lines += [f"- Code: commit {', '.join(f'`{c}`' for c in commits)}."]
     cfgs = [r["config"] for r in runs]
     frames = [r["frames"] for r in runs]
     times = [r["train_time_s"] for r in runs]
@@ -404,13 +406,13 @@ def _markdown(results_dir, runs, algos, tasks, n_of, scores, iqms, pois, ref, ev
         "time_budget_s": sorted({c["time_budget_s"] for c in cfgs}),
     }
     lines += [
-        f"Budget per run: total_frames {budget['total_frames']}, time_budget_s "
+        f"- Budget per run: total_frames {budget['total_frames']}, time_budget_s "
         f"{budget['time_budget_s']} (0: none); reached {min(frames)}–{max(frames)} frames in "
         f"{min(times):.0f}–{max(times):.0f} s of training per run.",
     ]
     ev = runs[0].get("evaluation", {})
     lines += [
-        f"Evaluation: greedy, map `{eval_map}`, {ev.get('steps')} steps x {ev.get('num_envs')} "
+        f"- Evaluation: greedy, map `{eval_map}`, {ev.get('steps')} steps x {ev.get('num_envs')} "
         f"envs, seed {ev.get('seed')} (the same goal sequence for every algorithm and seed); "
         "metrics per robot epoch, averaged over the N robots.",
         "",

@@ -26,6 +26,19 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
+try:  # the ``bench`` extra; importing this module without it is an ImportError that says so
+    from rliable import library as _library
+    from rliable import metrics as _metrics
+except ImportError as _err:
+    raise ImportError(
+        f"torchrl_gdq.bench.stats needs rliable: pip install -e '.[bench]' ({_err})"
+    ) from _err
+except TypeError as _err:  # arch < 8 (which rliable 1.2 pins) does not load with pandas >= 3
+    raise ImportError(
+        "rliable is installed but does not import: its dependency arch fails with this pandas "
+        f"({_err}); pip install 'pandas<3'"
+    ) from _err
+
 __all__ = [
     "mean_std",
     "iqm",
@@ -39,19 +52,7 @@ __all__ = [
 
 
 def _rliable():
-    try:
-        from rliable import library, metrics
-    except ImportError as err:  # also arch/pandas mismatches, which raise ImportError/TypeError
-        raise ImportError(
-            "the benchmark statistics need rliable: pip install -e '.[bench]' "
-            f"(import failed: {err})"
-        ) from err
-    except TypeError as err:  # arch < 8 with pandas >= 3
-        raise ImportError(
-            "rliable is installed but cannot be imported: its dependency arch does not load "
-            f"with this pandas ({err}); install pandas<3 (arch 7 and rliable 1.2 need it)"
-        ) from err
-    return library, metrics
+    return _library, _metrics
 
 
 def as_matrix(scores) -> np.ndarray:

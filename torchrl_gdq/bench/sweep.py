@@ -274,7 +274,12 @@ def load_sweep(path: str | Path, overrides: Sequence[str] = ()) -> SweepSpec:
 
 
 def run_name(algo: str, n_robots: int, seed: int, map: str = "train") -> str:
-    """``<algo>-n<N>-s<seed>``, with ``-<map>`` when the training map is not ``train``."""
+    """``<algo>-n<N>-s<seed>``, with ``-<map>`` when the training map is not ``train``.
+
+    Example:
+        >>> run_name("gdq", 4, 0), run_name("qmix", 8, 3, "maps/corridor.json")
+        ('gdq-n4-s0', 'qmix-n8-s3-corridor')
+    """
     name = f"{algo}-n{n_robots}-s{seed}"
     if str(map) != "train":
         name += "-" + "".join(c if c.isalnum() or c in "_." else "_" for c in Path(map).stem)
@@ -413,6 +418,21 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
+def _git_commit() -> str:
+    """The commit of the torchrl_gdq checkout (``+dirty`` with local changes), or ``unknown``."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()  # fmt: skip
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
 def _machine() -> dict[str, Any]:
     import torch
     import torchrl
@@ -432,6 +452,7 @@ def _machine() -> dict[str, Any]:
     except PackageNotFoundError:  # pragma: no cover
         ours = "unknown"
     return {
+        "git": _git_commit(),
         "host": socket.gethostname(),
         "cpu": cpu,
         "cores": os.cpu_count(),
