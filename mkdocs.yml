@@ -115,5 +115,8 @@ nav:
       - envs.particle: api/particle.md
       - train: api/train.md
       - cli: api/cli.md
-  - Benchmarks: benchmarks.md
+  - Benchmarks:
+      - Tables: benchmarks.md
+      - Contributing results: contributing-results.md
+  - GDQ stability notes: gdq-stability.md
   - About these docs: about-docs.md
