@@ -133,13 +133,13 @@ class Lidar:
     def scan(self, pos: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
         """Ranges ``[B, N, K]`` for robots at ``pos`` ``[B, N, 2]`` with heading cos/sin ``[B, N]``."""
         B, N = pos.shape[:2]
-        if self.compile and self._use_compiled(B, N):
-            return self._compiled(pos, cos, sin)
-        others = pos[:, self._others(N, pos.device)]  # [B,N,N-1,2]
         M = B * N
-        return self.scan_rows(
-            pos.reshape(M, 2), cos.reshape(M), sin.reshape(M), others.reshape(M, N - 1, 2)
-        ).view(B, N, self.n_rays)
+        others = pos[:, self._others(N, pos.device)].reshape(M, N - 1, 2)  # the other robots
+        if self.compile and self._use_compiled(B, N):
+            return self._compiled(pos, cos, sin, others)
+        return self.scan_rows(pos.reshape(M, 2), cos.reshape(M), sin.reshape(M), others).view(
+            B, N, self.n_rays
+        )
 
     def scan_robots(
         self, pos: Tensor, cos: Tensor, sin: Tensor, env: Tensor, robot: Tensor
@@ -174,9 +174,12 @@ class Lidar:
             self._compiled = torch.compile(self.dense_scan, dynamic=False)
         return True
 
-    def dense_scan(self, pos: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
+    def dense_scan(
+        self, pos: Tensor, cos: Tensor, sin: Tensor, others: Tensor | None = None
+    ) -> Tensor:
         """The scan as one expression graph without chunks or scratch buffers (what
-        ``compile=True`` compiles; eager, it materialises every intermediate at once)."""
+        ``compile=True`` compiles; eager, it materialises every intermediate at once).
+        ``others`` ``[B*N, N-1, 2]``: each robot's other robots (computed when ``None``)."""
         B, N = pos.shape[:2]
         M = B * N
         D = self.basis
@@ -189,7 +192,8 @@ class Lidar:
             o = w[..., 0:1] * D[0] + w[..., 1:2] * D[1]  # [M,3,S,K]
             score = torch.minimum(o[:, 0], torch.minimum(o[:, 1], o[:, 2])).amax(1)
             best = torch.maximum(best, score)
-        others = pos[:, self._others(N, pos.device)].reshape(M, N - 1, 2)
+        if others is None:
+            others = pos[:, self._others(N, pos.device)].reshape(M, N - 1, 2)
         w, inv_c2, r2 = self._circle_weights(others, p, c, sn)
         if w.shape[2]:
             o = w[..., 0:1] * D[0] + w[..., 1:2] * D[1]  # [M,2,C,K], scaled by sqrt(BIG)
