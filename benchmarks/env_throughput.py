@@ -3,10 +3,13 @@
 Each measurement runs in its own subprocess (so that its peak RSS, ``ru_maxrss``, is its own),
 with random actions, after a warm-up. Implementations:
 
-* ``ours-raw``: ``MultiRobotNavEnv.step_raw`` (the batched step, no TensorDicts);
+* ``ours-raw``: ``MultiRobotNavEnv.step_raw`` (the batched step, no TensorDicts), eager lidar
+  (``compile_lidar=False``);
 * ``ours-torchrl``: ``env.rand_action`` + ``env.step_and_maybe_reset`` (what a Collector does:
-  TensorDict in and out, per-robot respawns through ``("agents", "_reset")``);
-* ``ours-compiled``: ``step_raw`` with ``compile_lidar=True`` (compile time excluded, reported);
+  TensorDict in and out, per-robot respawns through ``("agents", "_reset")``), eager lidar;
+* ``ours-compiled``: ``step_raw`` with ``compile_lidar=True`` (what ``compile_lidar=None``, the
+  default, picks from 2048 robots on CPU); compiling happens in the first reset, excluded from the
+  rate and reported as ``reset_s``;
 * ``vmas``: ``vmas.make_env("navigation", continuous_actions=False)`` stepped directly;
 * ``idle-ours`` / ``idle-vmas``: imports only (the RSS floor of each kind of worker).
 
@@ -51,10 +54,12 @@ def worker(
     elif impl.startswith("ours"):
         from torchrl_gdq.envs import MultiRobotNavEnv
 
+        t0 = time.perf_counter()
         env = MultiRobotNavEnv(
             num_envs=B, n_robots=N, map=map_name, seed=0, compile_lidar=impl == "ours-compiled"
         )
         td = env.reset()
+        info["reset_s"] = time.perf_counter() - t0  # construction + first reset (+ compiling)
         if impl == "ours-torchrl":
             state = {"td": td}
 
@@ -68,10 +73,6 @@ def worker(
                 a = torch.randint(0, 5, (B, N, 2), generator=gen)
                 env.step_raw(a[..., 0], a[..., 1])
 
-        if impl == "ours-compiled":
-            t0 = time.perf_counter()
-            step()
-            info["compile_s"] = time.perf_counter() - t0
     elif impl == "vmas":
         import vmas
 
@@ -211,8 +212,8 @@ def main(argv=None):
                     "all": rates,
                     "rss_mb": max(g["rss_mb"] for g in got[k]),
                     **(
-                        {"compile_s": statistics.median(g["compile_s"] for g in got[k])}
-                        if k == "ours-compiled"
+                        {"reset_s": statistics.median(g["reset_s"] for g in got[k])}
+                        if k.startswith("ours")
                         else {}
                     ),
                 }

@@ -29,6 +29,7 @@ float64 reference.
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 from torch import Tensor
@@ -136,7 +137,14 @@ class Lidar:
         M = B * N
         others = pos[:, self._others(N, pos.device)].reshape(M, N - 1, 2)  # the other robots
         if self.compile and self._use_compiled(B, N):
-            return self._compiled(pos, cos, sin, others)
+            try:
+                return self._compiled(pos, cos, sin, others)
+            except Exception as err:  # no C++ compiler, an inductor failure: stay eager
+                warnings.warn(
+                    f"Lidar: torch.compile failed ({type(err).__name__}: {err}); using the eager scan",
+                    stacklevel=2,
+                )
+                self.compile = False
         return self.scan_rows(pos.reshape(M, 2), cos.reshape(M), sin.reshape(M), others).view(
             B, N, self.n_rays
         )

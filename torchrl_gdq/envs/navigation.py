@@ -49,6 +49,7 @@ MIN_RANGE = 0.12
 MAX_RANGE = 3.5
 OBS_DIM = N_RAYS + 2
 STATE_PER_ROBOT = 3 + 2 + OBS_DIM
+COMPILE_MIN_ROBOTS = 2048  # compile_lidar=None compiles the lidar from this many robots (CPU)
 COLLISION_TOLERANCE = 1e-5  # contact within 10 µm counts as a collision (float32 safety)
 
 
@@ -133,8 +134,12 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         goal_candidates: candidate positions drawn per robot per sampling round.
         validate_actions: check every action's range (a cheap check; off for benchmarks only).
         lidar_chunk: work-set size (floats) of the lidar's chunks; ``None`` picks one.
-        compile_lidar: scan the full batch through ``torch.compile`` (2-3x faster lidar on CPU;
-            the first step compiles for 10-30 s; needs a C++ compiler). Same answers.
+        compile_lidar: scan the full batch through ``torch.compile`` (one fused kernel: 1.6-2.3x
+            faster steps on CPU at 256-4096 envs x 8 robots; the first reset compiles, 10-30 s
+            cold, a few seconds with inductor's cache warm; needs a C++ compiler, and falls back
+            to eager with a warning if compiling fails). ``None`` (default): on for CPU envs of
+            at least ``COMPILE_MIN_ROBOTS`` (2048) robots in all, off otherwise (small batches,
+            tests, CUDA). Eager and compiled scans agree to ~1e-6 m, not bit for bit.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(1 / DT)}
@@ -167,7 +172,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         goal_candidates: int = 64,
         validate_actions: bool = True,
         lidar_chunk: int | None = None,
-        compile_lidar: bool = False,
+        compile_lidar: bool | None = None,
     ):
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
@@ -225,7 +230,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
             ROBOT_RADIUS,
             MAX_RANGE,
             lidar_chunk,
-            compile=compile_lidar,
+            compile=self._want_compile(compile_lidar, device, B * N),
         )
         self.diagonal = float(self.map.diagonal)
         self._ang = torch.tensor(self.angular_velocities, dtype=torch.float64)
@@ -256,6 +261,12 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
             seed = int(torch.randint(0, 2**62, (1,)).item())
         self.set_seed(seed)
         self._resume_pending = False
+
+    @staticmethod
+    def _want_compile(flag: bool | None, device: torch.device, robots: int) -> bool:
+        if flag is not None:
+            return bool(flag)
+        return device.type == "cpu" and robots >= COMPILE_MIN_ROBOTS
 
     # ------------------------------------------------------------------------------ specs
     def _make_specs(self) -> None:
