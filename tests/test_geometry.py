@@ -376,3 +376,34 @@ def test_compiled_lidar_matches_eager():
         pos, theta.cos(), theta.sin()
     )
     assert (comp - eager).abs().max().item() < 1e-4
+
+
+def test_compile_falls_back_to_eager_with_a_warning(monkeypatch):
+    gen = torch.Generator().manual_seed(6)
+    scene = random_scene(gen).to(dtype=torch.float32)
+    pos, theta = free_robots(gen, scene.to(dtype=F64), 2, 3)
+    pos, theta = pos.float(), theta.float()
+
+    def broken(fn, **kw):
+        def run(*a, **k):
+            raise RuntimeError("no C++ compiler")
+
+        return run
+
+    monkeypatch.setattr(torch, "compile", broken)
+    lidar = Lidar(scene, lidar_angles(), 0.105, 3.5, compile=True)
+    with pytest.warns(UserWarning, match="torch.compile failed"):
+        got = lidar.scan(pos, theta.cos(), theta.sin())
+    eager = Lidar(scene, lidar_angles(), 0.105, 3.5).scan(pos, theta.cos(), theta.sin())
+    assert torch.equal(got, eager) and not lidar.compile
+
+
+def test_compile_default_rule():
+    from torchrl_gdq.envs.navigation import COMPILE_MIN_ROBOTS, MultiRobotNavEnv
+
+    want = MultiRobotNavEnv._want_compile
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    assert want(None, cpu, COMPILE_MIN_ROBOTS) and not want(None, cpu, COMPILE_MIN_ROBOTS - 1)
+    assert not want(None, cuda, 10**6)
+    assert want(True, cpu, 1) and not want(False, cpu, 10**6)
+    assert not MultiRobotNavEnv(num_envs=2, n_robots=2).lidar.compile
