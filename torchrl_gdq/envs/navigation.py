@@ -430,16 +430,31 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
             cand = self.pos[b, i].unsqueeze(1) + torch.stack(
                 (r * torch.cos(a), r * torch.sin(a)), -1
             )
-            ok = self.scene.clearance(cand) >= clear
-            fixed = ~pending[b]  # [P,N] goals that stay
-            d2 = (cand.unsqueeze(2) - self.goal[b].unsqueeze(1)).square().sum(-1)  # [P,G,N]
-            d2 = d2.masked_fill(~fixed.unsqueeze(1), math.inf)
-            ok &= d2.amin(-1) >= spacing2
+            ok = self._admissible(cand, clear, self.goal[b], ~pending[b], spacing2)
             has = ok.any(1)
             first = ok.to(torch.uint8).argmax(1)
             pick = cand[torch.arange(P, device=self.device), first]
             self._commit(pending, b[has], i[has], pick[has], self.goal, spacing2)
         self._sampling_failed(pending, "goal")
+
+    def _admissible(
+        self, cand: Tensor, clearance: float, others: Tensor, fixed: Tensor, min_d2: float
+    ) -> Tensor:
+        """``[P, G]``: candidates ``[P, G, 2]`` with ``clearance`` from every obstacle and at
+        least ``sqrt(min_d2)`` from the ``others`` ``[P, N, 2]`` marked ``fixed`` ``[P, N]``;
+        in slices of rows, so that a global reset of thousands of rooms stays small in memory."""
+        out = torch.empty(cand.shape[:2], dtype=torch.bool, device=cand.device)
+        rows = max(
+            1,
+            2**20 // max(1, cand.shape[1] * (self.scene.box_center.shape[0] + others.shape[1] + 1)),
+        )
+        for r0 in range(0, cand.shape[0], rows):
+            c = cand[r0 : r0 + rows]
+            ok = self.scene.clearance(c) >= clearance
+            d2 = (c.unsqueeze(2) - others[r0 : r0 + rows].unsqueeze(1)).square().sum(-1)  # [p,G,N]
+            d2 = d2.masked_fill(~fixed[r0 : r0 + rows].unsqueeze(1), math.inf)
+            out[r0 : r0 + rows] = ok & (d2.amin(-1) >= min_d2)
+        return out
 
     def _commit(
         self, pending: Tensor, b: Tensor, i: Tensor, pick: Tensor, target: Tensor, min_d2: float
@@ -480,11 +495,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
             cand = torch.stack(
                 (x0 + m + u[..., 0] * (x1 - x0 - 2 * m), y0 + m + u[..., 1] * (y1 - y0 - 2 * m)), -1
             )
-            ok = self.scene.clearance(cand) >= m
-            fixed = ~pending[b]
-            d2 = (cand.unsqueeze(2) - self.pos[b].unsqueeze(1)).square().sum(-1)
-            d2 = d2.masked_fill(~fixed.unsqueeze(1), math.inf)
-            ok &= d2.amin(-1) >= gap2
+            ok = self._admissible(cand, m, self.pos[b], ~pending[b], gap2)
             has = ok.any(1)
             first = ok.to(torch.uint8).argmax(1)
             pick = cand[torch.arange(P, device=self.device), first]
