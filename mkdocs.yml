@@ -118,5 +118,7 @@ nav:
   - Benchmarks:
       - Tables: benchmarks.md
       - Contributing results: contributing-results.md
+      - "Paper quick protocol (2-core CPU)": results/paper_quick-2core/report.md
+      - "  where it ran": results/paper_quick-2core/machine.md
   - GDQ stability notes: gdq-stability.md
   - About these docs: about-docs.md
