@@ -83,7 +83,9 @@ class Trainer:
         self.policy = builders.make_policy(self.qnet, self.explorer)
         self.greedy_policy = builders.make_policy(self.qnet, None)
         self.loss_module, self.target_updater = builders.make_loss(cfg, self.qnet, self.env)
-        self.optimizer = torch.optim.Adam(self.loss_module.parameters(), lr=cfg.optim.lr)
+        self.optimizer = torch.optim.Adam(
+            self.loss_module.parameters(), lr=cfg.optim.lr, fused=True
+        )
         self.scheduler = builders.make_scheduler(cfg, self.optimizer)
         self.buffer_rng = torch.Generator().manual_seed(cfg.seed + 1)
         self.buffer = builders.make_replay(cfg, self.buffer_rng)
