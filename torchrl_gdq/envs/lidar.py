@@ -44,7 +44,13 @@ _TINY = 1e-12
 
 
 def lidar_angles(n_rays: int = 33, fov_deg: float = 240.0) -> Tensor:
-    """Ray angles in radians relative to the heading, from ``+fov/2`` (left) to ``-fov/2``."""
+    """Ray angles in radians relative to the heading, from ``+fov/2`` (left) to ``-fov/2``.
+
+    Example:
+        >>> a = lidar_angles()  # 33 rays, 7.5 degrees apart
+        >>> a.shape, round(float(a[0].rad2deg()), 1), round(float((a[0] - a[1]).rad2deg()), 1)
+        (torch.Size([33]), 120.0, 7.5)
+    """
     half = math.radians(fov_deg) / 2
     if n_rays == 1:
         return torch.zeros(1, dtype=torch.float64)

@@ -42,7 +42,17 @@ _EPS = 1e-9
 
 
 class MapError(ValueError):
-    """A map that cannot be used; the message names the offending element."""
+    """A map that cannot be used; the message names the offending element.
+
+    Example:
+        >>> bad = Map.get("train").to_dict()
+        >>> bad["starts"] = bad["starts"][:1]
+        >>> try:
+        ...     Map.from_dict(bad).validate(n_robots=4)
+        ... except MapError as err:
+        ...     print("start" in str(err))
+        True
+    """
 
 
 @dataclass(frozen=True)
@@ -103,6 +113,14 @@ class Map:
     """A rectangular walled room with static obstacles and robot start slots.
 
     Use :meth:`from_dict`, :meth:`from_file` or :meth:`get`; :meth:`validate` checks it.
+
+    Example:
+        >>> m = Map.get("test")
+        >>> m.name, len(m.starts) >= 8
+        ('test', True)
+        >>> again = Map.from_dict(m.to_dict())  # a map is data: dict / JSON / YAML round trip
+        >>> again.to_dict() == m.to_dict()
+        True
     """
 
     name: str

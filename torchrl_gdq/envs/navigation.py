@@ -107,6 +107,14 @@ class NestedResetMixin:
 class MultiRobotNavEnv(NestedResetMixin, EnvBase):
     """Batched multi-robot lidar navigation (Turtlebot3-like robots in a walled room).
 
+    Example:
+        >>> env = MultiRobotNavEnv(num_envs=2, n_robots=4, map="train", seed=0)
+        >>> td = env.rollout(5)
+        >>> td["next", "agents", "observation"].shape  # [B, T, N, 35]
+        torch.Size([2, 5, 4, 35])
+        >>> td["agents", "action"].shape, td["next", "agents", "reward"].shape
+        (torch.Size([2, 5, 4, 2]), torch.Size([2, 5, 4, 1]))
+
     Args:
         num_envs: number of independent rooms simulated at once (the batch size).
         n_robots: robots per room (at most the map's number of start slots).

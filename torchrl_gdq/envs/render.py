@@ -149,7 +149,18 @@ def render_env(
     title: str | None = None,
 ) -> np.ndarray:
     """Draws room ``env_index`` of a :class:`MultiRobotNavEnv` as it is now (lidar from its
-    last observation: ranges clipped to the sensor's range)."""
+    last observation: ranges clipped to the sensor's range).
+
+    Example:
+        >>> from torchrl_gdq.envs import MultiRobotNavEnv, save_png
+        >>> env = MultiRobotNavEnv(num_envs=1, n_robots=2, seed=0)
+        >>> _ = env.reset()
+        >>> frame = render_env(env, size=120)
+        >>> frame.shape, frame.dtype.name  # an RGB image
+        ((120, 120, 3), 'uint8')
+        >>> save_png(frame, "room.png").name
+        'room.png'
+    """
     from torchrl_gdq.envs.navigation import MAX_RANGE, N_RAYS
 
     i = int(env_index)
@@ -221,6 +232,12 @@ def save_rollout(
 
     Each frame shows the state right after a step (a crashed robot with a black rim, before
     it is respawned as a Collector would: ``maybe_reset``).
+
+    Example:
+        >>> from torchrl_gdq.envs import MultiRobotNavEnv
+        >>> env = MultiRobotNavEnv(num_envs=1, n_robots=2, seed=0)
+        >>> save_rollout(env, "rollout.gif", steps=4, size=96).suffix  # random actions
+        '.gif'
     """
     from torchrl.envs.utils import step_mdp
 
