@@ -407,4 +407,6 @@ def _progress(cfg: TrainConfig, initial: int):
         return None
     from tqdm.auto import tqdm
 
-    return tqdm(total=cfg.total_frames, initial=initial, unit="frame", dynamic_ncols=True)
+    # under a time budget the frame total is only a cap: count frames without a fake percentage
+    total = None if cfg.time_budget_s > 0 else cfg.total_frames
+    return tqdm(total=total, initial=initial, unit="frame", dynamic_ncols=True)
