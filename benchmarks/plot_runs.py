@@ -1,6 +1,6 @@
 """Overlay the training curves of several run folders (success and collision % vs env steps).
 
-    python benchmarks/plot_runs.py runs/a runs/b --labels A B --out docs/images/compare.png
+python benchmarks/plot_runs.py runs/a runs/b --labels A B --out docs/images/compare.png
 """
 
 from __future__ import annotations
@@ -18,7 +18,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 def read_metrics(run: Path) -> list[dict[str, float]]:
     with (run / "metrics.csv").open() as f:
-        return [{k: float(v) if v else math.nan for k, v in row.items()} for row in csv.DictReader(f)]
+        return [
+            {k: float(v) if v else math.nan for k, v in row.items()} for row in csv.DictReader(f)
+        ]
 
 
 def main() -> None:
