@@ -31,14 +31,9 @@ PUBLISHED = ("report.md", "marl_eval.json", "results.csv", "summary.csv", "poi.c
 
 
 def _machine_md(command: str, results: Path) -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    from torchrl_gdq.bench.sweep import cpu_model
+
+    cpu = cpu_model()
     load = ""
     if hasattr(os, "getloadavg"):
         one, five, fifteen = os.getloadavg()
