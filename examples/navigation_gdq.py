@@ -33,11 +33,9 @@ def greedy_scores(trainer: Trainer) -> dict[str, dict[str, float]]:
     cfg = trainer.cfg
     out = {}
     for label, map_name in (("train map", cfg.env.map), ("unseen map", cfg.eval.map)):
-        cfg.eval.map, saved = map_name, cfg.eval.map
-        env = builders.make_env(cfg, train=False)
+        env = builders.make_env(cfg, train=False, map=map_name)
         out[label] = evaluate(env, trainer.greedy_policy, cfg.eval.steps)
         env.close()
-        cfg.eval.map = saved
     return out
 
 

@@ -134,6 +134,9 @@ def test_cli_train_eval_resume_and_errors(tmp_path, capsys):
     assert "algo.n_step=0" in capsys.readouterr().err
     assert cli_main(["eval", str(tmp_path / "missing")]) == 2
     assert "no state.pt" in capsys.readouterr().err
+    assert cli_main(["train", "env.map=nowhere", f"logging.run_dir={tmp_path}"]) == 2
+    assert "nowhere" in capsys.readouterr().err
+    assert not any(p.name.startswith("gdq-navigation") for p in tmp_path.iterdir())  # no run folder
     with pytest.raises(SystemExit):
         cli_main(["train", "--no-such-flag"])
     with pytest.raises(CheckpointError):

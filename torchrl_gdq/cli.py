@@ -213,12 +213,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``torchrl-gdq`` command; returns the exit status."""
     os.environ.setdefault("WANDB_MODE", "offline")
     args = _parser().parse_args(argv)
+    from torchrl_gdq.envs.maps import MapError
     from torchrl_gdq.train.checkpoint import CheckpointError
     from torchrl_gdq.train.config import ConfigError
 
     try:
         return args.func(args)
-    except (ConfigError, CheckpointError) as err:
+    except (ConfigError, CheckpointError, MapError) as err:
         print(f"torchrl-gdq: error: {err}", file=sys.stderr)
         return 2
 

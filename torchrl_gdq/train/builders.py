@@ -47,7 +47,14 @@ GROUP = "agents"
 _ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 
 
-def make_env(cfg: TrainConfig, train: bool = True) -> EnvBase:
+def make_env(
+    cfg: TrainConfig,
+    train: bool = True,
+    *,
+    map: str | None = None,
+    num_envs: int | None = None,
+    seed: int | None = None,
+) -> EnvBase:
     """The training env (``cfg.env.map``, seeded by ``cfg.seed``) or the evaluation env
     (``cfg.eval.map``, seeded by ``cfg.eval.seed`` so every algorithm sees the same goals).
 
@@ -55,6 +62,7 @@ def make_env(cfg: TrainConfig, train: bool = True) -> EnvBase:
         cfg: the run's config (``env.name`` picks navigation or coop_nav).
         train: the training env (``env.num_envs`` rooms) or the evaluation env
             (``eval.num_envs`` rooms).
+        map, num_envs, seed: override the map (navigation), the number of rooms and the seed.
 
     Examples:
         >>> from torchrl_gdq.train import load_config
@@ -66,15 +74,19 @@ def make_env(cfg: TrainConfig, train: bool = True) -> EnvBase:
         'test'
     """
     e = cfg.env
-    num_envs = e.num_envs if train else cfg.eval.num_envs
-    seed = cfg.seed if train else cfg.eval.seed
+    if num_envs is None:
+        num_envs = e.num_envs if train else cfg.eval.num_envs
+    if seed is None:
+        seed = cfg.seed if train else cfg.eval.seed
+    if map is None:
+        map = e.map if train else cfg.eval.map
     if e.name == "navigation":
         from torchrl_gdq.envs import MultiRobotNavEnv
 
         return MultiRobotNavEnv(
             num_envs=num_envs,
             n_robots=e.n_robots,
-            map=e.map if train else cfg.eval.map,
+            map=map,
             epoch_timeout=e.epoch_timeout,
             horizon=e.horizon,
             history=e.history or None,
@@ -292,8 +304,7 @@ def make_replay(cfg: TrainConfig, generator: torch.Generator):
         (torch.Size([4]), True)
     """
     r = cfg.replay
-    device = "cpu" if cfg.device == "cpu" else cfg.device
-    storage = LazyTensorStorage(r.capacity, device=device)
+    storage = LazyTensorStorage(r.capacity, device=cfg.device)
     if r.prioritized:
         return TensorDictPrioritizedReplayBuffer(
             alpha=r.alpha,
@@ -357,14 +368,7 @@ def write_gif(cfg: TrainConfig, policy: TensorDictSequential, path: Path, steps:
     """
     if cfg.env.name != "navigation":
         return
-    from torchrl_gdq.envs import MultiRobotNavEnv, save_rollout
+    from torchrl_gdq.envs import save_rollout
 
-    env = MultiRobotNavEnv(
-        num_envs=1,
-        n_robots=cfg.env.n_robots,
-        map=cfg.eval.map,
-        history=cfg.env.history or None,
-        seed=cfg.eval.seed,
-        device=cfg.device,
-    )
+    env = make_env(cfg, train=False, num_envs=1)
     save_rollout(env, path, steps=steps, policy=policy, every=2)

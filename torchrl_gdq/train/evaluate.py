@@ -131,12 +131,9 @@ def evaluate_checkpoint(
             evaluate_checkpoint("runs/gdq-n4-120000", map="test", steps=2000)
     """
     from torchrl_gdq.train import builders
-    from torchrl_gdq.train.config import config_from_dict, config_to_dict
 
     cfg, policy = load_policy(checkpoint, device)
-    d = config_to_dict(cfg)
-    d["eval"].update(map=map, num_envs=num_envs, seed=seed, steps=steps)
-    env = builders.make_env(config_from_dict(d), train=False)
+    env = builders.make_env(cfg, train=False, map=map, num_envs=num_envs, seed=seed)
     try:
         return evaluate(env, policy, steps, cfg.env.name)
     finally:

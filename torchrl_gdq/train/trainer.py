@@ -71,8 +71,7 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, run_dir: str | Path) -> None:
         self.cfg = cfg
-        self.run_dir = Path(run_dir)
-        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.run_dir = Path(run_dir)  # created once everything below has been built
         torch.set_num_threads(cfg.threads)
         _seed_everything(cfg.seed)
         self.device = torch.device(cfg.device)
@@ -105,6 +104,7 @@ class Trainer:
             **(_async_collector_kwargs() if self.asynchronous else {}),
         )
         self.metrics = make_task_metrics(cfg.env.name, cfg.env.n_robots)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
         self.logger = RunLogger(cfg, self.run_dir)
         self.frames = 0
         self.updates = 0
@@ -116,17 +116,10 @@ class Trainer:
 
     # ------------------------------------------------------------------ resume
     @classmethod
-    def resume(cls, run_dir: str | Path, overrides: dict[str, Any] | None = None) -> Trainer:
+    def resume(cls, run_dir: str | Path) -> Trainer:
         """Rebuild the run in ``run_dir`` from its latest checkpoint."""
         state, buffer_dir = load_checkpoint(run_dir)
-        cfg_dict = state["config"]
-        for key, value in (overrides or {}).items():
-            section, _, leaf = key.rpartition(".")
-            target = cfg_dict
-            for part in section.split(".") if section else []:
-                target = target[part]
-            target[leaf] = value
-        trainer = cls(config_from_dict(cfg_dict), run_dir)
+        trainer = cls(config_from_dict(state["config"]), run_dir)
         trainer.load_state_dict(state, buffer_dir)
         return trainer
 
@@ -263,7 +256,7 @@ class Trainer:
                 self.frames += n
                 self.explorer.step(n)
                 self.metrics.add(batch)
-                self.buffer.extend(self.nstep(batch).to(self.buffer_device))
+                self.buffer.extend(self.nstep(batch).to(self.device))
                 if len(self.buffer) >= max(cfg.replay.warmup_frames, cfg.replay.batch_size):
                     self._anneal_beta()
                     for _ in range(cfg.optim.updates_per_batch):
@@ -299,11 +292,6 @@ class Trainer:
         self.save()
         self.logger.finish()
         return {"train": self.metrics.summary(), "eval": final_eval, "frames": self.frames}
-
-    @property
-    def buffer_device(self) -> torch.device:
-        """Where the replay buffer lives: the CPU for a CPU run, else the run's device."""
-        return torch.device("cpu") if self.device.type == "cpu" else self.device
 
     def _log(self, update_stats: list[dict[str, torch.Tensor]], bar: Any) -> None:
         self.last_log = self.frames
