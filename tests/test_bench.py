@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from torchrl_gdq.bench import sweep as sweep_mod
 from torchrl_gdq.bench.sweep import (
     SweepError,
     load_sweep,
@@ -308,21 +307,16 @@ def test_interrupted_sweep_resumes_and_skips(tmp_path, monkeypatch):
     shutil.rmtree(killed / "ckpt-0000000256")
     (killed / "latest").write_text("ckpt-0000000128\n")
 
+    from torchrl_gdq.train import Trainer
+
     calls = {"init": 0}
-    original_init = sweep_mod._trainer_class
+    init = Trainer.__init__
 
-    def counting():
-        cls = original_init()
-        init = cls.__init__
+    def counting(self, *a, **k):
+        calls["init"] += 1
+        init(self, *a, **k)
 
-        def __init__(self, *a, **k):
-            calls["init"] += 1
-            init(self, *a, **k)
-
-        cls.__init__ = __init__
-        return cls
-
-    monkeypatch.setattr(sweep_mod, "_trainer_class", counting)
+    monkeypatch.setattr(Trainer, "__init__", counting)
     second = run_sweep(sweep, tmp_path, workers=0, progress=False)
     assert second.skipped == ["gdq-n2-s0"] and second.resumed == ["gdq-n2-s1"]
     assert second.started == [] and calls["init"] == 1  # one Trainer: the resumed one

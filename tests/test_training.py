@@ -155,3 +155,11 @@ def test_collector_process_trains(tmp_path):
         not torch.equal(a, b) for a, b in zip(trainer.qnet.parameters(), before, strict=True)
     )
     assert (tmp_path / "latest").is_file()
+
+
+def test_old_checkpoints_are_pruned(tmp_path):
+    cfg = _cfg(*COOP, "algo=iql", "checkpoint.interval_frames=128", "checkpoint.keep_last=2")
+    Trainer(cfg, tmp_path).train()
+    kept = sorted(p.name for p in tmp_path.glob("ckpt-*"))
+    assert kept == ["ckpt-0000000384", "ckpt-0000000512"]  # saved every 128 frames
+    assert (tmp_path / "latest").read_text().strip() == "ckpt-0000000512"

@@ -312,6 +312,7 @@ def plan_runs(spec: SweepSpec, results_dir: str | Path) -> list[RunSpec]:
                 "logging.run_dir": str(results_dir),
                 "logging.run_name": name,
                 "logging.progress": False,
+                "checkpoint.keep_last": 1 if spec.keep_checkpoints == "last" else 0,
             }
         )
         try:
@@ -367,30 +368,6 @@ def _check_same_config(spec: RunSpec, stored: dict[str, Any], what: str) -> None
             + (" ..." if len(diff) > 5 else "")
             + "). Use a new results folder, or delete that run folder to redo it."
         )
-
-
-def _prune_checkpoints(run_dir: Path, keep: str) -> None:
-    """Remove every ``ckpt-*`` folder except ``keep`` (and a NaN-stop checkpoint)."""
-    for path in run_dir.glob("ckpt-*"):
-        if path.is_dir() and path.name not in (keep, "ckpt-before-nonfinite"):
-            shutil.rmtree(path, ignore_errors=True)
-
-
-def _trainer_class():
-    from torchrl_gdq.train import Trainer
-
-    class SweepTrainer(Trainer):
-        """A Trainer that keeps only its newest checkpoint when ``keep_checkpoints='last'``."""
-
-        keep_checkpoints = "all"
-
-        def save(self, name: str | None = None) -> Path:
-            path = super().save(name)
-            if self.keep_checkpoints == "last":
-                _prune_checkpoints(self.run_dir, path.name)
-            return path
-
-    return SweepTrainer
 
 
 def _read_state(run_dir: Path) -> dict[str, Any] | None:
@@ -510,7 +487,8 @@ def _execute(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
     wall_start = time.perf_counter()
     state = _read_state(run_dir)
     resumed_from = None
-    Trainer = _trainer_class()
+    from torchrl_gdq.train import Trainer
+
     if state is not None:
         _check_same_config(spec, state["config"], "checkpoint")
         if _training_done(cfg, state["counters"]):
@@ -518,7 +496,6 @@ def _execute(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
         else:
             status, resumed_from = "resumed", int(state["counters"]["frames"])
             trainer = Trainer.resume(run_dir)
-            trainer.keep_checkpoints = spec.keep_checkpoints
             trainer.train()
             del trainer
     else:
@@ -528,15 +505,12 @@ def _execute(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
                 shutil.rmtree(path) if path.is_dir() else path.unlink()
         status = "started"
         trainer = Trainer(cfg, run_dir)
-        trainer.keep_checkpoints = spec.keep_checkpoints
         trainer.train()
         del trainer
     state = _read_state(run_dir)
     if state is None:  # pragma: no cover - train() always ends with a checkpoint
         raise SweepError(f"run {spec.name} finished training without a readable checkpoint")
     ckpt_name = (run_dir / "latest").read_text().strip()
-    if spec.keep_checkpoints == "last":
-        _prune_checkpoints(run_dir, ckpt_name)
 
     ev = spec.evaluation
     evals = {}

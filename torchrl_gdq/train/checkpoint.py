@@ -18,7 +18,13 @@ from typing import Any
 
 import torch
 
-__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "latest_checkpoint"]
+__all__ = [
+    "CheckpointError",
+    "save_checkpoint",
+    "load_checkpoint",
+    "latest_checkpoint",
+    "prune_checkpoints",
+]
 
 
 class CheckpointError(RuntimeError):
@@ -75,6 +81,21 @@ def save_checkpoint(
     pointer.write_text(name + "\n")
     os.replace(pointer, run_dir / "latest")
     return final
+
+
+def prune_checkpoints(run_dir: str | Path, keep_last: int) -> None:
+    """Delete all but the ``keep_last`` newest ``ckpt-<frames>`` folders (0: delete none).
+
+    Other folders (e.g. ``ckpt-before-nonfinite``) are never touched, nor is ``latest``'s.
+    """
+    if keep_last <= 0:
+        return
+    run_dir = Path(run_dir)
+    latest = (run_dir / "latest").read_text().strip() if (run_dir / "latest").is_file() else ""
+    numbered = sorted(p for p in run_dir.glob("ckpt-*") if p.is_dir() and p.name[5:].isdigit())
+    for path in numbered[:-keep_last]:
+        if path.name != latest:
+            shutil.rmtree(path, ignore_errors=True)
 
 
 def latest_checkpoint(run_dir: str | Path) -> Path:

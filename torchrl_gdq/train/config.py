@@ -154,6 +154,7 @@ class CheckpointConfig:
 
     interval_frames: int = 100_000  # 0: only the final one
     keep_buffer: bool = True  # include the replay buffer with its priorities
+    keep_last: int = 2  # periodic checkpoints kept on disk, newest first (0: keep all)
 
 
 @dataclass
@@ -238,6 +239,7 @@ _RANGES: dict[str, tuple[typing.Callable[[Any], bool], str]] = {
         "a list drawn from csv, wandb, tensorboard",
     ),
     "checkpoint.interval_frames": (lambda v: v >= 0, "an integer >= 0"),
+    "checkpoint.keep_last": (lambda v: v >= 0, "an integer >= 0 (0 keeps all)"),
     "total_frames": (lambda v: v >= 1, "an integer >= 1"),
     "time_budget_s": (lambda v: v >= 0.0, "a float >= 0 (0: no limit)"),
     "frames_per_batch": (lambda v: v >= 1, "an integer >= 1"),

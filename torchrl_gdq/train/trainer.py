@@ -19,7 +19,7 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 
 from torchrl_gdq.train import builders
-from torchrl_gdq.train.checkpoint import load_checkpoint, save_checkpoint
+from torchrl_gdq.train.checkpoint import load_checkpoint, prune_checkpoints, save_checkpoint
 from torchrl_gdq.train.config import TrainConfig, config_from_dict, config_to_dict, save_config
 from torchrl_gdq.train.evaluate import evaluate
 from torchrl_gdq.train.logs import RunLogger
@@ -199,7 +199,9 @@ class Trainer:
         name = name or f"ckpt-{self.frames:010d}"
         keep = self.cfg.checkpoint.keep_buffer and len(self.buffer) > 0
         write = self.buffer.dumps if keep else None
-        return save_checkpoint(self.run_dir, name, self.state_dict(), write)
+        path = save_checkpoint(self.run_dir, name, self.state_dict(), write)
+        prune_checkpoints(self.run_dir, self.cfg.checkpoint.keep_last)
+        return path
 
     # ------------------------------------------------------------------ loop
     def _beta(self) -> float:
