@@ -79,3 +79,33 @@ def test_yaml_file_errors(tmp_path):
         load_config(bad)
     with pytest.raises(ConfigError, match="expected a mapping"):
         config_from_dict({"algo": {"name": "gdq"}, "replay": 3})
+
+
+@pytest.mark.parametrize(
+    "how",
+    [
+        {"overrides": ["env=coop_nav"]},
+        {"overrides": ["env.name=coop_nav"]},
+        {"file": "env: coop_nav\n"},
+    ],
+)
+def test_coop_nav_brings_the_papers_defaults(tmp_path, how):
+    """Section III-C: 3 agents, 2x64 tanh networks, Adam's default lr; navigation keeps its own."""
+    path = None
+    if "file" in how:
+        path = tmp_path / "c.yaml"
+        path.write_text(how["file"])
+    cfg = load_config(path, how.get("overrides", []))
+    assert cfg.env.n_robots == 3
+    assert cfg.model.num_cells == (64, 64) and cfg.model.activation == "tanh"
+    assert cfg.model.stream_cells == 0 and cfg.optim.lr == 1e-3
+    nav = load_config()
+    assert nav.env.n_robots == 4 and nav.model.num_cells == (128, 128) and nav.optim.lr == 5e-4
+
+
+def test_explicit_keys_beat_the_env_preset(tmp_path):
+    cfg = load_config(overrides=["optim.lr=3e-4", "env=coop_nav", "env.n_robots=5"])
+    assert cfg.optim.lr == 3e-4 and cfg.env.n_robots == 5 and cfg.model.activation == "tanh"
+    path = tmp_path / "cfg.yaml"
+    save_config(cfg, path)  # a saved coop_nav run loads back to the same config
+    assert config_to_dict(load_config(path)) == config_to_dict(cfg)

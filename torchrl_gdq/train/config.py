@@ -27,6 +27,7 @@ __all__ = [
     "config_to_dict",
     "config_from_dict",
     "save_config",
+    "ENV_PRESETS",
 ]
 
 
@@ -197,6 +198,21 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         _check_ranges(self)
+
+
+# The defaults of each task, where they differ from the dataclasses' (navigation) ones: applied
+# before a config file and the overrides, which win. coop_nav: the paper's section III-C (3
+# agents; every network 2 hidden layers of 64 tanh units; Adam's default learning rate).
+ENV_PRESETS: dict[str, dict[str, Any]] = {
+    "navigation": {},
+    "coop_nav": {
+        "env.n_robots": 3,
+        "model.num_cells": [64, 64],
+        "model.activation": "tanh",
+        "model.stream_cells": 0,
+        "optim.lr": 1e-3,
+    },
+}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -374,17 +390,27 @@ def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ())
         >>> cfg = config_from_dict({"algo": "vdn", "env": {"n_robots": 8}}, ["optim.lr=3e-4"])
         >>> cfg.algo.name, cfg.env.n_robots, cfg.optim.lr
         ('vdn', 8, 0.0003)
+
+        ``env.name`` brings its task's defaults (:data:`ENV_PRESETS`); explicit keys win:
+
+        >>> cfg = config_from_dict({"env": "coop_nav"}, ["optim.lr=3e-4"])
+        >>> cfg.env.n_robots, cfg.model.num_cells, cfg.model.activation, cfg.optim.lr
+        (3, (64, 64), 'tanh', 0.0003)
     """
-    cfg = TrainConfig()
     if not isinstance(data, dict):
         raise ConfigError(f"a config must be a mapping of keys, got {type(data).__name__}")
-    for key, value in data.items():
-        _apply(cfg, str(key), value)
+    pairs = [(str(key), value) for key, value in data.items()]
     for item in overrides:
         if "=" not in item:
             raise ConfigError(f"override {item!r} is not of the form key=value")
         key, text = item.split("=", 1)
-        _apply(cfg, key.strip(), _parse_value(text.strip()))
+        pairs.append((key.strip(), _parse_value(text.strip())))
+    probe = TrainConfig()  # which env? its preset goes first, the user's keys win
+    for key, value in pairs:
+        _apply(probe, key, value)
+    cfg = TrainConfig()
+    for key, value in [*ENV_PRESETS[probe.env.name].items(), *pairs]:
+        _apply(cfg, key, value)
     _check_ranges(cfg)
     return cfg
 
