@@ -81,3 +81,15 @@ def test_one_step_is_identity():
     assert torch.equal(out["next", "agents", "terminated"],
                        b["next", "agents", "terminated"].reshape(2, 2, 1))  # fmt: skip
     assert out["steps_to_next_obs"].flatten().tolist() == [1, 1]
+
+
+def test_windows_longer_than_a_batch_wait_for_later_batches():
+    """n = 5 over batches of 2 steps: nothing is lost while the first window fills."""
+    nb = NStepBuilder(5, 1.0, [KEY])
+    outs = [nb(_batch([[float(10 * b + t)] for t in range(2)], [[False]] * 2, [False] * 2,
+                      offset=2.0 * b)) for b in range(4)]  # fmt: skip
+    assert [o.shape[0] for o in outs] == [0, 0, 2, 2]  # 8 steps in, 4 windows of 5 complete
+    # windows from steps 0 and 1: 0+1+10+11+20 and 1+10+11+20+21
+    assert outs[2]["next", "agents", "reward"].flatten().tolist() == [42.0, 63.0]
+    assert outs[2][KEY][:, 0, 0].tolist() == [0.0, 1.0]
+    assert outs[3][KEY][:, 0, 0].tolist() == [2.0, 3.0]

@@ -120,9 +120,10 @@ class NStepBuilder:
             data = torch.cat([self._pending, data], dim=1)
         n, length = self.n, data.shape[1]
         starts = length - (n - 1)
-        self._pending = data[:, starts:].clone() if n > 1 else None
-        if starts <= 0:
+        if starts <= 0:  # a window longer than what has arrived: keep it all for the next batch
+            self._pending = data.clone()
             return data[:, :0].reshape(-1)
+        self._pending = data[:, starts:].clone() if n > 1 else None
 
         reward = data["next", self.reward_key]  # [B, L, N, 1]
         term = data["next", self.terminated_key]

@@ -258,7 +258,9 @@ class Trainer:
                 self.frames += n
                 self.explorer.step(n)
                 self.metrics.add(batch)
-                self.buffer.extend(self.nstep(batch).to(self.device))
+                transitions = self.nstep(batch)
+                if transitions.shape[0]:  # n-step windows longer than a batch fill up first
+                    self.buffer.extend(transitions.to(self.device))
                 if len(self.buffer) >= max(cfg.replay.warmup_frames, cfg.replay.batch_size):
                     self._anneal_beta()
                     for _ in range(cfg.optim.updates_per_batch):
