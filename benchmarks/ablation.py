@@ -1,0 +1,242 @@
+"""GDQ stability ablation: each row flips one switch of the chosen defaults (or is a baseline).
+
+Every row x robot count x seed is a resumable sweep run (``torchrl_gdq.bench.sweep``) trained for
+a wall-clock budget on the `train` map and evaluated greedily on the unseen `test` map. The table
+gives, mean ± std over seeds, the 100-epoch training success at fixed times (``--marks``), the
+peak and final success, the drop after the peak, final collisions, frames, and the unseen-map
+success; a plot shows the success curves (mean over seeds) per robot count.
+
+    python benchmarks/ablation.py --robots 2 4 --seeds 0 1 2 --budget 900 --marks 300 900
+    python benchmarks/ablation.py --rows defaults iql w1 --budget 300 --marks 300
+    python benchmarks/ablation.py --list            # the rows and their overrides
+    python benchmarks/ablation.py --report-only     # tables and plot from finished runs
+
+Runs go two at a time (one torch thread each); rerunning the same command skips finished runs
+and continues killed ones from their last checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import statistics
+import sys
+from pathlib import Path
+
+# slug -> (label, algo, overrides of the chosen defaults)
+ROWS: dict[str, tuple[str, str, list[str]]] = {
+    "defaults": ("GDQ, chosen defaults", "gdq", []),
+    "iql": ("IQL (independent dueling DDQN)", "iql", []),
+    "vdn": ("VDN", "vdn", []),
+    "qmix": ("QMIX", "qmix", []),
+    "w1": ("GDQ, robot target all V_G' (the paper, w=1)", "gdq", ["algo.global_value_weight=1.0"]),
+    "w0.5": ("GDQ, half V_G', half own V_i' (w=0.5)", "gdq", ["algo.global_value_weight=0.5"]),
+    "no-agent-target": ("GDQ, no robot target network", "gdq", ["algo.agent_target=false"]),
+    "vg-online": ("GDQ, V_G' fed by online V_i", "gdq", ["algo.next_value_from=online"]),
+    "term-none": ("GDQ, estimator bootstrap unmasked", "gdq", ["algo.global_termination=none"]),
+    "term-all": (
+        "GDQ, estimator stops when any robot crashes",
+        "gdq",
+        ["algo.global_termination=all"],
+    ),
+    "team-sum": ("GDQ, estimator on the team reward sum", "gdq", ["algo.team_reward=sum"]),
+    "uniform": ("GDQ, uniform replay", "gdq", ["replay.prioritized=false"]),
+    "nstep1": ("GDQ, 1-step returns", "gdq", ["algo.n_step=1"]),
+    "nstep10": ("GDQ, 10-step returns", "gdq", ["algo.n_step=10"]),
+    "l2": ("GDQ, L2 loss (not Huber)", "gdq", ["algo.loss_function=l2"]),
+    "hard-target": ("GDQ, hard target updates", "gdq", ["algo.target_update=hard"]),
+    "no-clip": ("GDQ, no gradient clipping", "gdq", ["optim.grad_clip=0"]),
+    "cosine-lr": ("GDQ, cosine learning-rate decay", "gdq", ["optim.lr_schedule=cosine"]),
+}
+
+BASE = {
+    "env.name": "navigation",
+    "total_frames": 100_000_000,  # the time budget ends every run
+    "logging.interval_frames": 2_000,
+    "checkpoint.interval_frames": 50_000,
+    "eval.interval_frames": 0,
+    "eval.steps": 100,
+    "eval.num_envs": 2,
+    "eval.gif": False,
+}
+
+
+def row_sweep(slug: str, robots: list[int], seeds: list[int], budget: float, extra: list[str]):
+    """The sweep of one row: its algorithm, robot counts and seeds, with its overrides."""
+    from torchrl_gdq.bench.sweep import sweep_from_dict
+
+    label, algo, overrides = ROWS[slug]
+    data = {
+        "name": f"ablation-{slug}",
+        "description": label,
+        "base": {**BASE, "time_budget_s": budget},
+        "axes": {"algo": [algo], "n_robots": robots, "seed": seeds},
+        "evaluation": {"maps": ["test"], "steps": 1000, "num_envs": 8, "seed": 12345},
+    }
+    return sweep_from_dict(data, [*overrides, *extra])
+
+
+def _curve(run_dir: Path) -> list[dict[str, float]]:
+    with (run_dir / "metrics.csv").open() as f:
+        return [
+            {k: float(v) if v else math.nan for k, v in row.items()} for row in csv.DictReader(f)
+        ]
+
+
+def _at(curve: list[dict[str, float]], seconds: float, key: str = "train/success") -> float:
+    """The last logged ``key`` at or before ``seconds`` of training (nan if the run ended earlier)."""
+    if not curve or curve[-1]["time_s"] < seconds * 0.98:
+        return math.nan
+    before = [r[key] for r in curve if r["time_s"] <= seconds and math.isfinite(r[key])]
+    return before[-1] if before else math.nan
+
+
+def _first_reach(curve: list[dict[str, float]], threshold: float) -> tuple[float, float]:
+    """(seconds, frames) when the training success first reaches ``threshold`` (nan: never)."""
+    for row in curve:
+        if row["train/success"] >= threshold:
+            return row["time_s"], row["frames"]
+    return math.nan, math.nan
+
+
+def summarise_run(run_dir: Path, marks: list[float]) -> dict[str, float]:
+    """One finished run: success at the marks, first time at 80 / 90 %, peak, final, drop,
+    final collisions, frames, and the unseen-map evaluation."""
+    curve = _curve(run_dir)
+    result = json.loads((run_dir / "result.json").read_text())
+    success = [r["train/success"] for r in curve if math.isfinite(r["train/success"])]
+    peak = max(success) if success else math.nan
+    final = success[-1] if success else math.nan
+    out = {f"success@{m:g}s": _at(curve, m) for m in marks}
+    for threshold in (80, 90):
+        out[f"t{threshold}_s"], out[f"frames{threshold}"] = _first_reach(curve, threshold)
+    out.update(
+        peak=peak,
+        final=final,
+        drop=peak - final,
+        collision=curve[-1]["train/collision"] if curve else math.nan,
+        frames=float(result["frames"]),
+        train_time_s=float(result["train_time_s"]),
+        **{f"unseen_{k}": float(v) for k, v in result["eval"]["test"].items()},
+    )
+    return out
+
+
+def collect(results: Path, slugs: list[str], robots: list[int], marks: list[float]):
+    """``{(row, N): [summary per finished seed]}`` from the run folders under ``results``."""
+    summaries: dict[tuple[str, int], list[dict[str, float]]] = {}
+    for slug in slugs:
+        for n in robots:
+            runs = sorted((results / slug).glob(f"*-n{n}-s*/result.json"))
+            if runs:
+                summaries[(slug, n)] = [summarise_run(r.parent, marks) for r in runs]
+    return summaries
+
+
+def run_rows(slugs: list[str], robots: list[int], seeds: list[int], budget: float,
+             results: Path, workers: int, extra: list[str]) -> None:  # fmt: skip
+    """Train (or resume, or skip) every run of ``slugs`` into ``results/<row>/``."""
+    from torchrl_gdq.bench.sweep import run_sweep
+
+    n_runs = len(slugs) * len(robots) * len(seeds)
+    hours = n_runs * (budget + 40) / max(workers, 1) / 3600
+    print(f"{n_runs} runs x {budget:g} s of training on {workers} workers: ~{hours:.1f} h")
+    for slug in slugs:
+        summary = run_sweep(row_sweep(slug, robots, seeds, budget, extra), results / slug, workers)
+        if not summary.ok:
+            print(f"row {slug}: failed runs {summary.failed}", file=sys.stderr)
+
+
+def pm(values: list[float], digits: int = 1) -> str:
+    """``mean ± std`` of the finite values (one value alone; ``-`` when none)."""
+    vals = [v for v in values if math.isfinite(v)]
+    if not vals:
+        return "-"
+    if len(vals) == 1:
+        return f"{vals[0]:.{digits}f}"
+    return f"{statistics.mean(vals):.{digits}f} ± {statistics.stdev(vals):.{digits}f}"
+
+
+def table(summaries: dict[tuple[str, int], list[dict[str, float]]], marks: list[float]) -> str:
+    """Markdown, one row per (row, N): mean ± std over seeds."""
+    cols = [f"success@{m:g}s" for m in marks]
+    head = ["row", "N", "seeds", *[f"success % at {m / 60:g} min" for m in marks], "peak %",
+            "final %", "drop after peak", "final coll. %", "frames (k)", "unseen success %",
+            "unseen coll. %"]  # fmt: skip
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for (slug, n), runs in summaries.items():
+        cells = [ROWS[slug][0], str(n), str(len(runs))]
+        cells += [pm([r[c] for r in runs]) for c in cols]
+        cells += [pm([r[k] for r in runs]) for k in ("peak", "final", "drop", "collision")]
+        cells += [pm([r["frames"] / 1e3 for r in runs], 0)]
+        cells += [pm([r[k] for r in runs]) for k in ("unseen_success", "unseen_collision")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot(results: Path, slugs: list[str], robots: list[int], path: Path) -> None:
+    """Training success vs time, mean over seeds, one panel per robot count."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, axes = plt.subplots(1, len(robots), figsize=(5.5 * len(robots), 4), squeeze=False)
+    for ax, n in zip(axes[0], robots, strict=True):
+        for slug in slugs:
+            runs = sorted((results / slug).glob(f"*-n{n}-s*/result.json"))
+            curves = [_curve(r.parent) for r in runs]
+            if not curves:
+                continue
+            end = min(c[-1]["time_s"] for c in curves)
+            grid = np.linspace(0, end, 100)
+            ys = [np.interp(grid, [r["time_s"] for r in c], [r["train/success"] for r in c])
+                  for c in curves]  # fmt: skip
+            ax.plot(grid / 60, np.mean(ys, axis=0), label=ROWS[slug][0])
+        ax.set(title=f"N = {n}", xlabel="training time (min)", ylabel="success % (last 100 epochs)")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--rows", nargs="+", default=list(ROWS), metavar="ROW")
+    p.add_argument("--robots", nargs="+", type=int, default=[2, 4])
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--budget", type=float, default=900.0, help="training seconds per run")
+    p.add_argument("--marks", nargs="+", type=float, default=[300.0, 900.0], help="seconds")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--results", default="runs/ablation")
+    p.add_argument("--set", nargs="*", default=[], help="overrides for every row (key=value)")
+    p.add_argument("--list", action="store_true", help="print the rows and exit")
+    p.add_argument("--report-only", action="store_true", help="no training: tables and plot")
+    args = p.parse_args(argv)
+    unknown = [r for r in args.rows if r not in ROWS]
+    if unknown:
+        p.error(f"unknown rows {unknown}: expected some of {list(ROWS)}")
+    if args.list:
+        for slug, (label, algo, overrides) in ROWS.items():
+            print(f"{slug:16s} {algo:5s} {' '.join(overrides) or '(defaults)':48s} {label}")
+        return 0
+    results = Path(args.results)
+    if not args.report_only:
+        run_rows(args.rows, args.robots, args.seeds, args.budget, results, args.workers, args.set)
+    summaries = collect(results, args.rows, args.robots, args.marks)
+    md = table(summaries, args.marks)
+    (results / "table.md").write_text(md + "\n")
+    (results / "summary.json").write_text(
+        json.dumps({f"{s}-n{n}": v for (s, n), v in summaries.items()}, indent=1)
+    )
+    plot(results, args.rows, args.robots, results / "ablation.png")
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,74 @@
+"""benchmarks/ablation.py and learning_speed.py: every row is a valid config; summaries by hand."""
+
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import ablation  # noqa: E402
+import learning_speed  # noqa: E402
+
+from torchrl_gdq.bench.sweep import plan_runs  # noqa: E402
+
+
+@pytest.mark.parametrize("slug", list(ablation.ROWS))
+def test_every_row_is_a_valid_sweep_that_flips_its_switch(tmp_path, slug):
+    label, algo, overrides = ablation.ROWS[slug]
+    runs = plan_runs(ablation.row_sweep(slug, [2, 4], [0, 1, 2], 300.0, []), tmp_path)
+    assert [(r.algo, r.n_robots, r.seed) for r in runs][:2] == [(algo, 2, 0), (algo, 4, 0)]
+    assert len(runs) == 6 and all(r.config["time_budget_s"] == 300.0 for r in runs)
+    for item in overrides:
+        key, value = item.split("=")
+        assert str(runs[0].config[key]).lower() == value.lower()
+
+
+def _fake_run(folder: Path, rows: list[tuple[float, float, float, float]], unseen: dict) -> None:
+    """rows: (time_s, frames, success, collision) as the trainer logs them."""
+    folder.mkdir(parents=True)
+    with (folder / "metrics.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["frames", "time_s", "train/success", "train/collision"])
+        for t, fr, s, c in rows:
+            w.writerow([fr, t, s, c])
+    result = {"frames": rows[-1][1], "train_time_s": rows[-1][0], "eval": {"test": unseen}}
+    (folder / "result.json").write_text(json.dumps(result))
+
+
+UNSEEN = {"success": 70.0, "collision": 20.0, "reward": 25.0, "steps": 200.0, "timeout": 10.0}
+
+
+def test_summary_marks_peak_drop_and_first_reach(tmp_path):
+    rows = [(100, 1e4, 40.0, 50.0), (290, 3e4, 85.0, 10.0), (310, 3.2e4, 92.0, 5.0),
+            (600, 6e4, 70.0, 25.0)]  # fmt: skip
+    _fake_run(tmp_path / "defaults" / "gdq-n2-s0", rows, UNSEEN)
+    s = ablation.summarise_run(tmp_path / "defaults" / "gdq-n2-s0", marks=[300, 600, 900])
+    assert s["success@300s"] == 85.0 and s["success@600s"] == 70.0
+    assert math.isnan(s["success@900s"])  # the run ended before 15 minutes
+    assert (s["t80_s"], s["frames80"], s["t90_s"], s["frames90"]) == (290, 3e4, 310, 3.2e4)
+    assert (s["peak"], s["final"], s["drop"], s["collision"]) == (92.0, 70.0, 22.0, 25.0)
+    assert s["unseen_success"] == 70.0 and s["unseen_steps"] == 200.0
+
+
+def test_tables_average_over_seeds(tmp_path):
+    for seed, final in enumerate([60.0, 80.0]):
+        rows = [(100, 1e4, 50.0, 30.0), (300, 3e4, final, 10.0)]
+        _fake_run(tmp_path / "defaults" / f"gdq-n4-s{seed}", rows, UNSEEN)
+    summaries = ablation.collect(tmp_path, ["defaults", "iql"], [2, 4], marks=[300])
+    assert list(summaries) == [("defaults", 4)]  # no iql runs, no N=2 runs
+    md = ablation.table(summaries, [300])
+    assert "| GDQ, chosen defaults | 4 | 2 | 70.0 ± 14.1 |" in md
+    speed = learning_speed.table(summaries)
+    assert "| gdq | 4 | 2 | 300 | 30 | - | 0/2 | 70.0 ± 14.1 |" in speed  # one seed reached 80
+    ablation.plot(tmp_path, ["defaults"], [4], tmp_path / "a.png")
+    assert (tmp_path / "a.png").stat().st_size > 1000
+
+
+def test_unknown_row_is_refused(capsys):
+    with pytest.raises(SystemExit):
+        ablation.main(["--rows", "bogus", "--list"])
+    assert "unknown rows ['bogus']" in capsys.readouterr().err
