@@ -202,7 +202,16 @@ class TrainConfig:
 
 # The defaults of each task, where they differ from the dataclasses' (navigation) ones: applied
 # before a config file and the overrides, which win. coop_nav: the paper's section III-C (3
-# agents; every network 2 hidden layers of 64 tanh units; Adam's default learning rate).
+# agents; every network 2 hidden layers of 64 tanh units; Adam's default learning rate), then
+# ours for 25-step episodes on batched VMAS worlds (benchmarks/protocols/coop_nav_vmas.yaml):
+# 150k env steps and ~4.7k updates, ~2 min at 1 torch thread on a loaded 2-core CPU. The
+# returns are large (VMAS: about -5.7 per step for a random policy): gamma 0.95 (the particle
+# envs' own, MADDPG) keeps |V| near 100 instead of 500, and an L2 TD loss (PyMARL's, whose
+# VDN/QMIX the paper ran) keeps the values' state dependence learning while their mean still
+# moves, where smooth L1 only passes the sign of every TD error.
+# The paper's tanh stays here; its VMAS values do not learn in this budget (the hidden units
+# saturate to carry the -100 offset, V's spread over states fell to 0.05), so the coop_nav
+# protocols and examples/coop_nav.py train with relu (docs/benchmarks.md).
 ENV_PRESETS: dict[str, dict[str, Any]] = {
     "navigation": {},
     "coop_nav": {
@@ -211,6 +220,17 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
         "model.activation": "tanh",
         "model.stream_cells": 0,
         "optim.lr": 1e-3,
+        "algo.gamma": 0.95,
+        "algo.loss_function": "l2",
+        "env.num_envs": 32,
+        "frames_per_batch": 256,  # 8 steps of the 32 envs
+        "optim.updates_per_batch": 8,  # 1 update per 32 env steps, ~8 replays per transition
+        "replay.capacity": 100_000,
+        "exploration.anneal_frames": 60_000,  # epsilon 1 -> 0.05 over the first 40 %
+        "total_frames": 150_000,  # 6000 episodes
+        "logging.interval_frames": 5_120,
+        "eval.steps": 100,  # 4 episodes per env
+        "eval.num_envs": 16,
     },
 }
 

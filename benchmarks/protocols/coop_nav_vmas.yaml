@@ -1,0 +1,46 @@
+# Cooperative navigation (the paper's section III-C, Fig. 3) on VMAS's batched simple_spread.
+#   python benchmarks/coop_nav.py --backend vmas           (the report: benchmarks/coop_nav.py)
+# Safe to interrupt: rerun the same command; finished runs are skipped, killed ones continue
+# from their last checkpoint. The task's own defaults (3 agents, 2x64 tanh networks with linear
+# V/A heads, lr 1e-3, 32 envs, 256 frames and 8 updates per batch, replay 100k, epsilon 1 ->
+# 0.05 over 60k frames) come from ENV_PRESETS["coop_nav"]; every run's result.json holds its
+# resolved config. One change from the paper's networks: relu instead of tanh (see base).
+name: coop_nav_vmas
+description: >-
+  IQL, VDN, QMIX and GDQ on VMAS simple_spread (3 agents, 3 landmarks, 25-step episodes,
+  5 discrete moves; 2x64 relu networks, gamma 0.95, L2 TD loss), 5 seeds each, a budget of
+  150k env steps (6000 episodes) per run, then a greedy evaluation on 16 envs x 500 steps
+  (320 episodes) with the same seed for every run. The paper trains ~100 min per method; this
+  is a frame budget sized for a 2-core CPU.
+cost: >-
+  20 runs x ~2-2.5 min (150k frames and ~4.7k updates at 1 torch thread: GDQ trained 94k
+  frames in 65 s, i.e. ~105 s for 150k, under a load of 2-3 on 2 cores, plus ~10 s of
+  start-up and evaluation; QMIX's mixer costs more per update, IQL less) / 2 workers =
+  ~25-30 min on 2 cores, plus ~1 min for the report. Disk: ~0.1 GB per run while running,
+  ~1 MB per finished run.
+base:
+  env.name: coop_nav
+  env.backend: vmas
+  env.max_steps: 25
+  # the paper's tanh did not learn here in 3 trials (150k frames; IQL and GDQ, smooth L1 or L2):
+  # the hidden units saturate to carry the values' -100 offset and V's spread over states fell
+  # to 0.05; with relu GDQ went from -143 to -126 (greedy) in 94k frames
+  model.activation: relu
+  total_frames: 150000
+  replay.warmup_frames: 2000
+  checkpoint.interval_frames: 50000   # a killed run loses at most ~40 s
+  eval.interval_frames: 0       # the trainer's own greedy check only at the end, short:
+  eval.steps: 25                # the protocol's evaluation is the `evaluation` section
+  eval.num_envs: 2
+  eval.gif: false
+axes:
+  algo: [gdq, qmix, vdn, iql]
+  n_robots: [3]
+  seed: [0, 1, 2, 3, 4]
+evaluation:
+  maps: [train]                 # coop_nav has no maps: the same task as in training
+  steps: 500                    # 20 episodes per env
+  num_envs: 16
+  seed: 12345                   # the same episodes for every algorithm and seed
+keep_checkpoints: last
+keep_final_buffer: false
