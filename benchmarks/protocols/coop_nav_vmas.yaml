@@ -15,8 +15,8 @@ description: >-
 cost: >-
   20 runs x ~2-2.5 min (150k frames and ~4.7k updates at 1 torch thread: GDQ trained 94k
   frames in 65 s, i.e. ~105 s for 150k, under a load of 2-3 on 2 cores, plus ~10 s of
-  start-up and evaluation; QMIX's mixer costs more per update, IQL less) / 2 workers =
-  ~25-30 min on 2 cores, plus ~1 min for the report. Disk: ~0.1 GB per run while running,
+  start-up and evaluation; other algorithms not timed separately) / 2 workers =
+  ~20-25 min on 2 cores, plus ~1 min for the report. Disk: ~0.1 GB per run while running,
   ~1 MB per finished run.
 base:
   env.name: coop_nav
