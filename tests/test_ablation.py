@@ -14,6 +14,7 @@ import ablation  # noqa: E402
 import learning_speed  # noqa: E402
 
 from torchrl_gdq.bench.sweep import plan_runs  # noqa: E402
+from torchrl_gdq.train.config import _parse_value  # noqa: E402
 
 
 @pytest.mark.parametrize("slug", list(ablation.ROWS))
@@ -24,7 +25,7 @@ def test_every_row_is_a_valid_sweep_that_flips_its_switch(tmp_path, slug):
     assert len(runs) == 6 and all(r.config["time_budget_s"] == 300.0 for r in runs)
     for item in overrides:
         key, value = item.split("=")
-        assert str(runs[0].config[key]).lower() == value.lower()
+        assert runs[0].config[key] == _parse_value(value)
 
 
 def _fake_run(folder: Path, rows: list[tuple[float, float, float, float]], unseen: dict) -> None:

@@ -100,7 +100,7 @@ def test_coop_nav_brings_the_papers_defaults(tmp_path, how):
     assert cfg.model.num_cells == (64, 64) and cfg.model.activation == "tanh"
     assert cfg.model.stream_cells == 0 and cfg.optim.lr == 1e-3
     nav = load_config()
-    assert nav.env.n_robots == 4 and nav.model.num_cells == (128, 128) and nav.optim.lr == 5e-4
+    assert nav.env.n_robots == 4 and nav.model.num_cells == (128, 128) and nav.optim.lr == 1e-3
 
 
 def test_explicit_keys_beat_the_env_preset(tmp_path):
@@ -109,3 +109,25 @@ def test_explicit_keys_beat_the_env_preset(tmp_path):
     path = tmp_path / "cfg.yaml"
     save_config(cfg, path)  # a saved coop_nav run loads back to the same config
     assert config_to_dict(load_config(path)) == config_to_dict(cfg)
+
+
+def test_chosen_training_defaults_are_pinned():
+    """The defaults chosen by the stability study (docs/gdq-stability.md): a change must be a
+    decision, made with new measurements, not an accident."""
+    from torchrl_gdq.train import builders
+
+    cfg = load_config()
+    a, r, o, e = cfg.algo, cfg.replay, cfg.optim, cfg.exploration
+    assert (a.name, a.gamma, a.n_step, a.loss_function) == ("gdq", 0.99, 10, "smooth_l1")
+    assert (a.agent_target, a.target_update, a.tau) == (True, "soft", 0.005)
+    assert (a.global_value_weight, a.team_reward, a.global_termination) == (0.5, "mean", "survival")
+    assert a.next_value_from == "auto"
+    assert (r.prioritized, r.alpha, r.beta_start, r.beta_end) == (True, 0.6, 0.4, 1.0)
+    assert (o.lr, o.grad_clip, o.lr_schedule, o.updates_per_batch) == (1e-3, 10.0, "constant", 4)
+    assert (e.eps_start, e.eps_end, e.anneal_frames) == (1.0, 0.05, 60_000)
+    small = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[8]"])
+    env = builders.make_env(small)
+    loss, _ = builders.make_loss(small, builders.make_qnet(small, env), env)
+    assert loss.global_value_weight == 0.5 and loss.team_reward == "mean"
+    assert loss.global_termination == "survival" and loss.next_value_from == "target"
+    assert loss.agent_target

@@ -21,6 +21,7 @@ TINY = [
     "replay.batch_size=32",
     "replay.capacity=4096",
     "optim.updates_per_batch=2",
+    "algo.n_step=3",  # the buffer arithmetic below
     "logging.progress=false",
     "logging.interval_frames=128",
     "logging.backends=[csv]",

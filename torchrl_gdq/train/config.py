@@ -76,14 +76,14 @@ class AlgoConfig:
 
     name: Literal["gdq", "qmix", "vdn", "iql"] = "gdq"
     gamma: float = 0.99
-    n_step: int = 3
+    n_step: int = 10  # 3 learned slower (docs/gdq-stability.md)
     loss_function: Literal["l2", "smooth_l1"] = "smooth_l1"
     agent_target: bool = True  # per-robot target network with double-Q selection
     target_update: Literal["soft", "hard"] = "soft"
     tau: float = 0.005  # soft update rate
     hard_update_interval: int = 500  # optimisation steps between hard updates
     # GDQ-only switches (see docs/gdq-stability.md)
-    global_value_weight: float = 1.0  # share of V_G' in the robot target (1: the paper)
+    global_value_weight: float = 0.5  # share of V_G' in the robot target (1: the paper)
     team_reward: Literal["mean", "sum"] = "mean"
     global_termination: Literal["survival", "all", "none"] = "survival"
     # which agent nets give the next V_i fed to V_G' (auto: target if agent_target else online)
@@ -108,7 +108,7 @@ class ReplayConfig:
 class OptimConfig:
     """Adam with gradient clipping and an optional schedule."""
 
-    lr: float = 5e-4
+    lr: float = 1e-3
     grad_clip: float = 10.0  # max gradient norm (0: off)
     lr_schedule: Literal["constant", "linear", "cosine"] = "constant"
     lr_end_factor: float = 0.1
@@ -411,7 +411,7 @@ def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ())
         >>> cfg.algo.name, cfg.env.n_robots, cfg.optim.lr
         ('vdn', 8, 0.0003)
 
-        ``env.name`` brings its task's defaults (:data:`ENV_PRESETS`); explicit keys win:
+        ``env.name`` brings its task's defaults (``ENV_PRESETS``); explicit keys win:
 
         >>> cfg = config_from_dict({"env": "coop_nav"}, ["optim.lr=3e-4"])
         >>> cfg.env.n_robots, cfg.model.num_cells, cfg.model.activation, cfg.optim.lr
