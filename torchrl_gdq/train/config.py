@@ -222,6 +222,8 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
         "optim.lr": 1e-3,
         "algo.gamma": 0.95,
         "algo.loss_function": "l2",
+        "algo.n_step": 3,  # 25-step episodes; the navigation default (10) is tuned for 500-step epochs
+        "algo.global_value_weight": 1.0,  # the paper's GDQ (navigation's 0.5 was tuned there)
         "env.num_envs": 32,
         "frames_per_batch": 256,  # 8 steps of the 32 envs
         "optim.updates_per_batch": 8,  # 1 update per 32 env steps, ~8 replays per transition
