@@ -106,6 +106,7 @@ nav:
       - GDQLoss in your own loop: tutorials/custom-loop.md
       - A custom map: tutorials/custom-map.md
       - GDQ vs QMIX: tutorials/compare-qmix.md
+      - Cooperative navigation: tutorials/coop-nav.md
   - API reference:
       - api/index.md
       - torchrl_gdq: api/package.md

@@ -110,6 +110,7 @@ TUTORIALS = {
     "gdq_custom_loop.py": ([], "greedy, after training"),
     "custom_map.py": (["--out", "{tmp}"], "refused as expected"),
     "compare_qmix.py": (["--out", "{tmp}"], "| QMIX eval |"),
+    "coop_nav.py": ([], "| greedy, after training |"),
 }
 
 
