@@ -22,9 +22,10 @@ base:
   env.name: coop_nav
   env.backend: vmas
   env.max_steps: 25
-  # the paper's tanh did not learn here in 3 trials (150k frames; IQL and GDQ, smooth L1 or L2):
-  # the hidden units saturate to carry the values' -100 offset and V's spread over states fell
-  # to 0.05; with relu GDQ went from -143 to -126 (greedy) in 94k frames
+  # the paper's tanh did not learn here in 4 trials (130-150k frames; GDQ and IQL, smooth L1 or
+  # L2, gamma 0.99 or 0.95): the hidden units saturate to carry the values' -100 offset and V's
+  # spread over states stayed below 1; with relu GDQ's greedy reward was -126.7 after 94k
+  # frames (random: -142.8). Trials: n_step 3, global_value_weight 1 (as the preset)
   model.activation: relu
   total_frames: 150000
   replay.warmup_frames: 2000
