@@ -28,6 +28,10 @@ import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from torchrl_gdq.bench.sweep import EvaluationSpec, RunSpec
 
 HERE = Path(__file__).resolve().parent
 BACKENDS = ("vmas", "pettingzoo")
@@ -64,7 +68,7 @@ COST = {
 }
 
 
-def estimate_seconds(backend: str, config: dict, evaluation) -> tuple[float, int]:
+def estimate_seconds(backend: str, config: dict, evaluation: EvaluationSpec) -> tuple[float, int]:
     """``(seconds, updates)`` of one run of the resolved ``config`` (a ``TrainConfig`` dict).
 
     Example:
@@ -134,16 +138,22 @@ def _backends(names: list[str]) -> list[str]:
     return list(dict.fromkeys(out))
 
 
+def _anneal_share(backend: str) -> float:
+    """The protocol's ``exploration.anneal_frames / total_frames`` (its resolved config)."""
+    from torchrl_gdq.bench.sweep import load_sweep, plan_runs
+
+    (run,) = plan_runs(load_sweep(PROTOCOLS[backend], ["axes.algo=[gdq]", "axes.seed=[0]"]), ".")
+    cfg = _resolved(run)
+    return cfg["exploration"]["anneal_frames"] / cfg["total_frames"]
+
+
 def _sweep_overrides(args: argparse.Namespace, backend: str, seeds: list[int]) -> list[str]:
     """The ``key=value`` overrides of one backend's sweep file."""
-    import yaml
-
     out = [f"axes.algo=[{','.join(args.algos)}]", f"axes.seed=[{','.join(map(str, seeds))}]"]
     if args.quick:
         out += [*QUICK, f"name=coop_nav_{backend}-quick"]
     if args.frames is not None:
-        base = yaml.safe_load(PROTOCOLS[backend].read_text())["base"]
-        share = base.get("exploration.anneal_frames", 60_000) / base["total_frames"]
+        share = _anneal_share(backend)
         out += [f"total_frames={args.frames}",
                 f"exploration.anneal_frames={max(1, round(share * args.frames))}"]  # fmt: skip
     return out + list(args.overrides)
@@ -187,7 +197,8 @@ def _dry_run(sweeps: dict, results: Path, workers: int) -> None:
           "benchmarks/coop_nav.py's COST")  # fmt: skip
 
 
-def _resolved(run) -> dict:
+def _resolved(run: RunSpec) -> dict:
+    """The full config dict of a planned run (its preset and defaults filled in)."""
     from torchrl_gdq.train.config import config_from_dict, config_to_dict
 
     return config_to_dict(config_from_dict(run.config))

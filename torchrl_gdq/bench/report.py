@@ -762,10 +762,11 @@ def write_coop_nav_report(
         name -> path of every file written.
     """
     t0 = time.perf_counter()
-    dirs = [Path(d) for d in results_dirs]
-    runs = [r for d in dirs if d.is_dir() for r in load_results(d)]
+    asked = [Path(d) for d in results_dirs]
+    dirs = [d for d in asked if d.is_dir()]
+    runs = [r for d in dirs for r in load_results(d)]
     if not runs:
-        where = ", ".join(str(d) for d in dirs)
+        where = ", ".join(str(d) for d in asked)
         raise FileNotFoundError(f"{where}: no finished run (no */result.json)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
