@@ -164,3 +164,21 @@ def test_old_checkpoints_are_pruned(tmp_path):
     kept = sorted(p.name for p in tmp_path.glob("ckpt-*"))
     assert kept == ["ckpt-0000000384", "ckpt-0000000512"]  # saved every 128 frames
     assert (tmp_path / "latest").read_text().strip() == "ckpt-0000000512"
+
+
+@pytest.mark.parametrize("backend", ["vmas", "pettingzoo"])
+def test_evaluate_checkpoint_on_coop_nav(tmp_path, backend):
+    """A saved coop_nav run evaluates greedily (mpe2's spec-only env was closed unstarted)."""
+    from torchrl_gdq.train import builders, evaluate_checkpoint
+    from torchrl_gdq.train.checkpoint import save_checkpoint
+    from torchrl_gdq.train.config import config_to_dict
+
+    cfg = load_config(overrides=["env=coop_nav", f"env.backend={backend}", "eval.num_envs=1"])
+    env = builders.make_env(cfg, train=False)
+    loss, _ = builders.make_loss(cfg, builders.make_qnet(cfg, env), env)
+    env.close(raise_if_closed=False)
+    state = {"format": 1, "config": config_to_dict(cfg), "loss_module": loss.state_dict()}
+    save_checkpoint(tmp_path, "ckpt-0000000000", state)
+    out = evaluate_checkpoint(tmp_path, steps=50, num_envs=2)
+    assert out["episodes"] == 4  # 2 envs x 50 steps of 25-step episodes
+    assert out["collision_percentage"] >= 0 and out["landmark_distance"] > 0

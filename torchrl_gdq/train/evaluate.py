@@ -97,7 +97,7 @@ def load_policy(checkpoint: str | Path, device: str | None = None):
     qnet = builders.make_qnet(cfg, env)
     loss, _ = builders.make_loss(cfg, qnet, env)
     loss.load_state_dict(state["loss_module"])
-    env.close()
+    env.close(raise_if_closed=False)  # a pettingzoo SerialEnv that never started
     return cfg, builders.make_policy(qnet, None)
 
 
