@@ -87,11 +87,13 @@ def _curve(run_dir: Path) -> list[dict[str, float]]:
         ]
 
 
-def _at(curve: list[dict[str, float]], seconds: float, key: str = "train/success") -> float:
-    """The last logged ``key`` at or before ``seconds`` of training (nan if the run ended earlier)."""
-    if not curve or curve[-1]["time_s"] < seconds * 0.98:
+def _at(curve: list[dict[str, float]], when: float, x: str = "time_s") -> float:
+    """The last logged training success at or before ``when`` (seconds of training, or env
+    steps with ``x="frames"``); nan if the run ended earlier."""
+    if not curve or curve[-1][x] < when * 0.98:
         return math.nan
-    before = [r[key] for r in curve if r["time_s"] <= seconds and math.isfinite(r[key])]
+    key = "train/success"
+    before = [r[key] for r in curve if r[x] <= when and math.isfinite(r[key])]
     return before[-1] if before else math.nan
 
 
@@ -103,15 +105,17 @@ def _first_reach(curve: list[dict[str, float]], threshold: float) -> tuple[float
     return math.nan, math.nan
 
 
-def summarise_run(run_dir: Path, marks: list[float]) -> dict[str, float]:
-    """One finished run: success at the marks, first time at 80 / 90 %, peak, final, drop,
-    final collisions, frames, and the unseen-map evaluation."""
+def summarise_run(run_dir: Path, marks: list[float], frame_marks=()) -> dict[str, float]:
+    """One finished run: success at the time marks (s) and the frame marks (env steps: fair
+    when the machine's load varied), first time at 80 / 90 %, peak, final, drop, final
+    collisions, frames, and the unseen-map evaluation."""
     curve = _curve(run_dir)
     result = json.loads((run_dir / "result.json").read_text())
     success = [r["train/success"] for r in curve if math.isfinite(r["train/success"])]
     peak = max(success) if success else math.nan
     final = success[-1] if success else math.nan
     out = {f"success@{m:g}s": _at(curve, m) for m in marks}
+    out.update({f"success@{f / 1e3:g}k": _at(curve, f, "frames") for f in frame_marks})
     for threshold in (80, 90):
         out[f"t{threshold}_s"], out[f"frames{threshold}"] = _first_reach(curve, threshold)
     out.update(
@@ -126,14 +130,15 @@ def summarise_run(run_dir: Path, marks: list[float]) -> dict[str, float]:
     return out
 
 
-def collect(results: Path, slugs: list[str], robots: list[int], marks: list[float]):
+def collect(results: Path, slugs: list[str], robots: list[int], marks: list[float],
+            frame_marks=()):  # fmt: skip
     """``{(row, N): [summary per finished seed]}`` from the run folders under ``results``."""
     summaries: dict[tuple[str, int], list[dict[str, float]]] = {}
     for slug in slugs:
         for n in robots:
             runs = sorted((results / slug).glob(f"*-n{n}-s*/result.json"))
             if runs:
-                summaries[(slug, n)] = [summarise_run(r.parent, marks) for r in runs]
+                summaries[(slug, n)] = [summarise_run(r.parent, marks, frame_marks) for r in runs]
     return summaries
 
 
@@ -161,10 +166,12 @@ def pm(values: list[float], digits: int = 1) -> str:
     return f"{statistics.mean(vals):.{digits}f} ± {statistics.stdev(vals):.{digits}f}"
 
 
-def table(summaries: dict[tuple[str, int], list[dict[str, float]]], marks: list[float]) -> str:
+def table(summaries: dict[tuple[str, int], list[dict[str, float]]], marks: list[float],
+          frame_marks=()) -> str:  # fmt: skip
     """Markdown, one row per (row, N): mean ± std over seeds."""
-    cols = [f"success@{m:g}s" for m in marks]
-    head = ["row", "N", "seeds", *[f"success % at {m / 60:g} min" for m in marks], "peak %",
+    cols = [f"success@{m:g}s" for m in marks] + [f"success@{f / 1e3:g}k" for f in frame_marks]
+    head = ["row", "N", "seeds", *[f"success % at {m / 60:g} min" for m in marks],
+            *[f"success % at {f / 1e3:g}k steps" for f in frame_marks], "peak %",
             "final %", "drop after peak", "final coll. %", "frames (k)", "unseen success %",
             "unseen coll. %"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -179,27 +186,30 @@ def table(summaries: dict[tuple[str, int], list[dict[str, float]]], marks: list[
 
 
 def plot(results: Path, slugs: list[str], robots: list[int], path: Path) -> None:
-    """Training success vs time, mean over seeds, one panel per robot count."""
+    """Training success (mean over seeds) against training time (top) and env steps (bottom),
+    one column per robot count."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, axes = plt.subplots(1, len(robots), figsize=(5.5 * len(robots), 4), squeeze=False)
-    for ax, n in zip(axes[0], robots, strict=True):
+    fig, axes = plt.subplots(2, len(robots), figsize=(5.5 * len(robots), 7.5), squeeze=False)
+    for col, n in enumerate(robots):
         for slug in slugs:
-            runs = sorted((results / slug).glob(f"*-n{n}-s*/result.json"))
-            curves = [_curve(r.parent) for r in runs]
+            curves = [
+                _curve(r.parent) for r in sorted((results / slug).glob(f"*-n{n}-s*/result.json"))
+            ]
             if not curves:
                 continue
-            end = min(c[-1]["time_s"] for c in curves)
-            grid = np.linspace(0, end, 100)
-            ys = [np.interp(grid, [r["time_s"] for r in c], [r["train/success"] for r in c])
-                  for c in curves]  # fmt: skip
-            ax.plot(grid / 60, np.mean(ys, axis=0), label=ROWS[slug][0])
-        ax.set(title=f"N = {n}", xlabel="training time (min)", ylabel="success % (last 100 epochs)")
-        ax.grid(alpha=0.3)
+            for ax, x, scale in ((axes[0][col], "time_s", 60), (axes[1][col], "frames", 1e3)):
+                grid = np.linspace(0, min(c[-1][x] for c in curves), 100)
+                ys = [np.interp(grid, [r[x] for r in c], [r["train/success"] for r in c])
+                      for c in curves]  # fmt: skip
+                ax.plot(grid / scale, np.mean(ys, axis=0), label=f"{ROWS[slug][0]} ({len(curves)})")
+        for ax, xlabel in ((axes[0][col], "training time (min)"), (axes[1][col], "env steps (k)")):
+            ax.set(title=f"N = {n}", xlabel=xlabel, ylabel="success % (last 100 epochs)")
+            ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -213,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--budget", type=float, default=900.0, help="training seconds per run")
     p.add_argument("--marks", nargs="+", type=float, default=[300.0, 900.0], help="seconds")
+    p.add_argument("--frame-marks", nargs="*", type=float, default=[], help="env steps")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--results", default="runs/ablation")
     p.add_argument("--set", nargs="*", default=[], help="overrides for every row (key=value)")
@@ -229,8 +240,8 @@ def main(argv: list[str] | None = None) -> int:
     results = Path(args.results)
     if not args.report_only:
         run_rows(args.rows, args.robots, args.seeds, args.budget, results, args.workers, args.set)
-    summaries = collect(results, args.rows, args.robots, args.marks)
-    md = table(summaries, args.marks)
+    summaries = collect(results, args.rows, args.robots, args.marks, args.frame_marks)
+    md = table(summaries, args.marks, args.frame_marks)
     (results / "table.md").write_text(md + "\n")
     (results / "summary.json").write_text(
         json.dumps({f"{s}-n{n}": v for (s, n), v in summaries.items()}, indent=1)

@@ -47,8 +47,9 @@ def test_summary_marks_peak_drop_and_first_reach(tmp_path):
     rows = [(100, 1e4, 40.0, 50.0), (290, 3e4, 85.0, 10.0), (310, 3.2e4, 92.0, 5.0),
             (600, 6e4, 70.0, 25.0)]  # fmt: skip
     _fake_run(tmp_path / "defaults" / "gdq-n2-s0", rows, UNSEEN)
-    s = ablation.summarise_run(tmp_path / "defaults" / "gdq-n2-s0", marks=[300, 600, 900])
+    s = ablation.summarise_run(tmp_path / "defaults" / "gdq-n2-s0", [300, 600, 900], [3.1e4, 1e5])
     assert s["success@300s"] == 85.0 and s["success@600s"] == 70.0
+    assert s["success@31k"] == 85.0 and math.isnan(s["success@100k"])  # at 31k env steps
     assert math.isnan(s["success@900s"])  # the run ended before 15 minutes
     assert (s["t80_s"], s["frames80"], s["t90_s"], s["frames90"]) == (290, 3e4, 310, 3.2e4)
     assert (s["peak"], s["final"], s["drop"], s["collision"]) == (92.0, 70.0, 22.0, 25.0)
