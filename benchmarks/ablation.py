@@ -206,11 +206,13 @@ def plot(results: Path, slugs: list[str], robots: list[int], path: Path) -> None
                 grid = np.linspace(0, min(c[-1][x] for c in curves), 100)
                 ys = [np.interp(grid, [r[x] for r in c], [r["train/success"] for r in c])
                       for c in curves]  # fmt: skip
-                ax.plot(grid / scale, np.mean(ys, axis=0), label=f"{ROWS[slug][0]} ({len(curves)})")
+                ax.plot(grid / scale, np.mean(ys, axis=0), color=f"C{slugs.index(slug) % 10}",
+                        label=f"{ROWS[slug][0]} ({len(curves)} seeds)")  # fmt: skip
         for ax, xlabel in ((axes[0][col], "training time (min)"), (axes[1][col], "env steps (k)")):
             ax.set(title=f"N = {n}", xlabel=xlabel, ylabel="success % (last 100 epochs)")
             ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=7)
+    for ax in axes[0]:  # one colour per row in every panel
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
