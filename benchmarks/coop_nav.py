@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,8 +36,6 @@ HERE = Path(__file__).resolve().parent
 BACKENDS = ("vmas", "pettingzoo")
 ALGOS = ("gdq", "qmix", "vdn", "iql")
 PROTOCOLS = {b: HERE / "protocols" / f"coop_nav_{b}.yaml" for b in BACKENDS}
-PUBLISHED = ("report.md", "marl_eval.json", "results.csv", "summary.csv", "poi.csv",
-             "learning_curves.png")  # fmt: skip
 # --quick: a few seconds per run, for both backends (frames_per_batch a multiple of num_envs)
 QUICK = ["total_frames=512", "env.num_envs=2", "frames_per_batch=64", "replay.warmup_frames=128",
          "replay.batch_size=32", "replay.capacity=4096", "optim.updates_per_batch=2",
@@ -247,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"failed: {backend}/{name}: {err}", file=sys.stderr)
                 status = 1
 
-    from torchrl_gdq.bench.report import write_coop_nav_report
+    from torchrl_gdq.bench.report import publish, write_coop_nav_report
 
     command = _command(args, backends, seeds)
     try:
@@ -258,11 +255,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print(f"report: {files['report.md']}")
     if args.publish:
-        dest = Path(args.publish)
-        dest.mkdir(parents=True, exist_ok=True)
-        for name in PUBLISHED:
-            if name in files:
-                shutil.copy2(files[name], dest / name)
+        dest = publish(files, args.publish, command, results)
         print(f"published to {dest}: commit it with git add {dest}")
     return status
 

@@ -18,34 +18,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
-import shutil
 import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 PROTOCOLS = {"quick": HERE / "protocols" / "paper_quick.yaml",
              "full": HERE / "protocols" / "paper_full.yaml"}  # fmt: skip
-PUBLISHED = ("report.md", "marl_eval.json", "results.csv", "summary.csv", "poi.csv",
-             "learning_curves.png", "iqm.png")  # fmt: skip
-
-
-def _machine_md(command: str, results: Path) -> str:
-    from torchrl_gdq.bench.sweep import cpu_model
-
-    cpu = cpu_model()
-    load = ""
-    if hasattr(os, "getloadavg"):
-        one, five, fifteen = os.getloadavg()
-        load = f", load average at publication {one:.1f} / {five:.1f} / {fifteen:.1f}"
-    return (
-        "# Where these results were made\n\n"
-        f"- command: `{command}`\n"
-        f"- machine: {platform.node()}, {cpu}, {os.cpu_count()} cores{load}\n"
-        f"- system: {platform.platform()}, Python {platform.python_version()}\n"
-        f"- results folder (not committed): `{results}`\n"
-        "- per-run details (host, versions, frames, time): `results.csv` and `report.md`\n"
-    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     os.environ.setdefault("WANDB_MODE", "offline")
 
-    from torchrl_gdq.bench.report import write_report
+    from torchrl_gdq.bench.report import publish, write_report
     from torchrl_gdq.bench.sweep import SweepError, load_sweep, plan_runs, run_sweep
 
     try:
@@ -96,12 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     files = write_report(results, reps=args.reps, command=command)
     print(f"report: {files['report.md']}")
     if args.publish:
-        dest = Path(args.publish)
-        dest.mkdir(parents=True, exist_ok=True)
-        for name in PUBLISHED:
-            if name in files:
-                shutil.copy2(files[name], dest / name)
-        (dest / "machine.md").write_text(_machine_md(command, results))
+        dest = publish(files, args.publish, command, results)
         print(f"published to {dest}: commit it with git add {dest}")
     return status
 

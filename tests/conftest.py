@@ -12,6 +12,18 @@ from torch import nn
 from torchrl.modules.models.multiagent import Mixer
 
 
+def rliable_missing() -> str | None:
+    """Why rliable (the ``bench`` extra) does not import here, or ``None`` when it does."""
+    try:
+        from rliable import library, metrics  # noqa: F401
+    except (ImportError, TypeError) as err:
+        return f"rliable (the 'bench' extra) does not import here: {err}"
+    return None
+
+
+needs_rliable = pytest.mark.skipif(rliable_missing() is not None, reason=str(rliable_missing()))
+
+
 class StubDuelingNet(nn.Module):
     """Reads V and A straight from the observation, scaled by parameters.
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import needs_rliable, rliable_missing
 
 from torchrl_gdq.bench.sweep import (
     SweepError,
@@ -26,16 +27,6 @@ from torchrl_gdq.cli import main as cli_main
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOLS = ROOT / "benchmarks" / "protocols"
 
-
-def _rliable_ok() -> str | None:
-    try:
-        from rliable import library, metrics  # noqa: F401
-    except (ImportError, TypeError) as err:
-        return f"rliable (the 'bench' extra) does not import here: {err}"
-    return None
-
-
-needs_rliable = pytest.mark.skipif(_rliable_ok() is not None, reason=str(_rliable_ok()))
 
 TINY = {
     "env.name": "navigation",
@@ -373,7 +364,7 @@ def test_tiny_local_sweep_end_to_end(tmp_path):
                                 seed=12345)  # fmt: skip
     stored = json.loads((tmp_path / "gdq-n2-s0" / "result.json").read_text())["eval"]["test"]
     assert repr({k: float(v) for k, v in again.items()}) == repr(stored)
-    if _rliable_ok() is None:
+    if rliable_missing() is None:
         from torchrl_gdq.bench.report import write_report
 
         files = write_report(tmp_path, reps=100)

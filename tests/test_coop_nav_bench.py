@@ -11,19 +11,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import needs_rliable
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _rliable_ok() -> str | None:
-    try:
-        from rliable import library, metrics  # noqa: F401
-    except (ImportError, TypeError) as err:
-        return f"rliable (the 'bench' extra) does not import here: {err}"
-    return None
-
-
-needs_rliable = pytest.mark.skipif(_rliable_ok() is not None, reason=str(_rliable_ok()))
 
 
 @pytest.fixture(scope="module")

@@ -56,6 +56,7 @@ __all__ = [
     "ReportMetrics",
     "load_results",
     "marl_eval_json",
+    "publish",
     "write_coop_nav_report",
     "write_report",
 ]
@@ -1052,3 +1053,41 @@ def _plot_iqm(iqms, algos, tasks, path: Path, reps: int) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+PUBLISHED = ("report.md", "marl_eval.json", "results.csv", "summary.csv", "poi.csv",
+             "learning_curves.png", "iqm.png")  # fmt: skip
+
+
+def _machine_md(command: str, results: Path) -> str:
+    import os
+    import platform
+
+    from torchrl_gdq.bench.sweep import cpu_model
+
+    load = ""
+    if hasattr(os, "getloadavg"):
+        one, five, fifteen = os.getloadavg()
+        load = f", load average at publication {one:.1f} / {five:.1f} / {fifteen:.1f}"
+    return (
+        "# Where these results were made\n\n"
+        f"- command: `{command}`\n"
+        f"- machine: {platform.node()}, {cpu_model()}, {os.cpu_count()} cores{load}\n"
+        f"- system: {platform.platform()}, Python {platform.python_version()}\n"
+        f"- results folder (not committed): `{results}`\n"
+        "- per-run details (host, versions, frames, time): `results.csv` and `report.md`\n"
+    )
+
+
+def publish(files: dict[str, Path], dest: str | Path, command: str, results: str | Path) -> Path:
+    """Copy a report's shareable files (``PUBLISHED``; never checkpoints) to ``dest``, with a
+    ``machine.md`` naming the command and the machine. Returns ``dest``."""
+    import shutil
+
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in PUBLISHED:
+        if name in files:
+            shutil.copy2(files[name], dest / name)
+    (dest / "machine.md").write_text(_machine_md(command, Path(results)))
+    return dest
