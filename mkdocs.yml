@@ -121,5 +121,7 @@ nav:
       - Contributing results: contributing-results.md
       - "Paper quick protocol (2-core CPU)": results/paper_quick-2core/report.md
       - "  where it ran": results/paper_quick-2core/machine.md
+      - "Cooperative navigation (2-core CPU)": results/coop_nav-2core/report.md
+      - "  where it ran ": results/coop_nav-2core/machine.md
   - GDQ stability notes: gdq-stability.md
   - About these docs: about-docs.md
