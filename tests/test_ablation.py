@@ -14,7 +14,7 @@ import ablation  # noqa: E402
 import learning_speed  # noqa: E402
 
 from torchrl_gdq.bench.sweep import plan_runs  # noqa: E402
-from torchrl_gdq.train.config import _parse_value  # noqa: E402
+from torchrl_gdq.train.config import _parse_value, config_to_dict, load_config  # noqa: E402
 
 
 @pytest.mark.parametrize("slug", list(ablation.ROWS))
@@ -23,9 +23,12 @@ def test_every_row_is_a_valid_sweep_that_flips_its_switch(tmp_path, slug):
     runs = plan_runs(ablation.row_sweep(slug, [2, 4], [0, 1, 2], 300.0, []), tmp_path)
     assert [(r.algo, r.n_robots, r.seed) for r in runs][:2] == [(algo, 2, 0), (algo, 4, 0)]
     assert len(runs) == 6 and all(r.config["time_budget_s"] == 300.0 for r in runs)
+    defaults = config_to_dict(load_config())
     for item in overrides:
         key, value = item.split("=")
         assert runs[0].config[key] == _parse_value(value)
+        section, leaf = key.split(".")
+        assert defaults[section][leaf] != _parse_value(value), f"{slug} flips nothing: {item}"
 
 
 def _fake_run(folder: Path, rows: list[tuple[float, float, float, float]], unseen: dict) -> None:

@@ -99,8 +99,13 @@ def test_coop_nav_brings_the_papers_defaults(tmp_path, how):
     assert cfg.env.n_robots == 3
     assert cfg.model.num_cells == (64, 64) and cfg.model.activation == "tanh"
     assert cfg.model.stream_cells == 0 and cfg.optim.lr == 1e-3
+    # the protocol's settings where the task differs from navigation (the lr now coincides)
+    assert (cfg.algo.gamma, cfg.algo.loss_function, cfg.algo.n_step) == (0.95, "l2", 3)
+    assert cfg.algo.global_value_weight == 1.0 and cfg.env.num_envs == 32
     nav = load_config()
-    assert nav.env.n_robots == 4 and nav.model.num_cells == (128, 128) and nav.optim.lr == 1e-3
+    assert nav.env.n_robots == 4 and nav.model.num_cells == (128, 128)
+    assert (nav.algo.gamma, nav.algo.loss_function, nav.algo.n_step) == (0.99, "smooth_l1", 10)
+    assert nav.algo.global_value_weight == 0.5 and nav.env.num_envs == 16
 
 
 def test_explicit_keys_beat_the_env_preset(tmp_path):
