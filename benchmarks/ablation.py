@@ -33,6 +33,16 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     "qmix": ("QMIX", "qmix", []),
     "w1": ("GDQ, robot target all V_G' (the paper, w=1)", "gdq", ["algo.global_value_weight=1.0"]),
     "w0.25": ("GDQ, a quarter V_G' (w=0.25)", "gdq", ["algo.global_value_weight=0.25"]),
+    "per-agent": (
+        "GDQ, one V_G,i per robot from its own return",
+        "gdq",
+        ["algo.estimator_output=per_agent"],
+    ),
+    "per-agent-w1": (
+        "GDQ, one V_G,i per robot, robot target all V_G,i' (w=1)",
+        "gdq",
+        ["algo.estimator_output=per_agent", "algo.global_value_weight=1.0"],
+    ),
     "no-agent-target": ("GDQ, no robot target network", "gdq", ["algo.agent_target=false"]),
     "vg-online": ("GDQ, V_G' fed by online V_i", "gdq", ["algo.next_value_from=online"]),
     "term-none": ("GDQ, estimator bootstrap unmasked", "gdq", ["algo.global_termination=none"]),

@@ -154,11 +154,86 @@ def test_double_q_target_differs_from_online(stub_qnet, linear_mixer, make_batch
     assert not torch.isclose(with_target, without)
 
 
-def _real_loss(n_agents=3, D=2, F=6, **kwargs) -> GDQLoss:
+PER_AGENT_ONLINE = ([[1.0, -0.5], [0.25, 2.0]], [0.3, -0.2])  # V_G,i = sum_j W_ij v_j + b_i
+PER_AGENT_TARGET = ([[0.7, 0.2], [-0.4, 0.9]], [-0.1, 0.05])
+
+
+@pytest.mark.parametrize("w", [1.0, 0.5])
+def test_per_agent_estimator_matches_hand_computation(w, stub_qnet, make_batch, hand):
+    """One V_G,i per agent: y_i = G_i + g^n (1-t_i)(w V_G,i' + (1-w) V_i' + Ã_i'),
+    y_c,i = G_i + g^n (1-t_i) V_G,i'; team_reward and global_termination play no part."""
+    D = 2
+    steps, weight = torch.tensor([[3], [1], [2]]), torch.tensor([0.2, 1.0, 0.5])
+    data = make_batch(B, N, D, K, terminated=SOME_TERMINAL, steps=steps, weight=weight, seed=4)
+    estimator = GlobalValueMixer(N, per_agent=True, num_cells=())
+    loss = GDQLoss(
+        stub_qnet(D, K),
+        TensorDictModule(estimator, [("agents", "state_value")], ["state_value"]),
+        gamma=GAMMA,
+        global_value_weight=w,
+        team_reward="sum",  # ignored with one value per agent
+        global_termination="none",
+    )
+    for params, (W, bias) in (
+        (loss.global_value_network_params, PER_AGENT_ONLINE),
+        (loss.target_global_value_network_params, PER_AGENT_TARGET),
+    ):
+        params["module", "net", "0", "weight"].data.copy_(torch.tensor(W))
+        params["module", "net", "0", "bias"].data.copy_(torch.tensor(bias))
+    tgt = loss.target_agent_network_params["module"]
+    tgt["v_scale"].data.fill_(2.0)
+    tgt["a_scale"].data.copy_(torch.tensor(TARGET_A_SCALE))
+    out = loss(data)
+
+    agents = hand.agents(data, D, K, (2.0, TARGET_A_SCALE))
+    G, alive, disc, pw = hand.transition(data, GAMMA)
+
+    def lin(W, bias, v, i):
+        return sum(W[i][j] * v[j] for j in range(N)) + bias[i]
+
+    agent_losses, global_losses = [], []
+    for b, row in enumerate(agents):
+        v_next = [a["v_next"] for a in row]
+        v_now = [a["v"] for a in row]
+        per_agent, per_est = [], []
+        for i, a in enumerate(row):
+            vg_next = lin(*PER_AGENT_TARGET, v_next, i)
+            y = G[b][i] + disc[b] * alive[b][i] * (
+                w * vg_next + (1 - w) * a["v_next"] + a["adv_next"]
+            )
+            per_agent += [(y - q) ** 2 for q in a["q"]]
+            y_c = G[b][i] + disc[b] * alive[b][i] * vg_next
+            per_est.append((y_c - lin(*PER_AGENT_ONLINE, v_now, i)) ** 2)
+        agent_losses.append(sum(per_agent) / (N * D))
+        global_losses.append(sum(per_est) / N)
+    wsum = sum(pw)
+    expected_agents = sum(x * y for x, y in zip(pw, agent_losses, strict=True)) / wsum
+    expected_global = sum(x * y for x, y in zip(pw, global_losses, strict=True)) / wsum
+    assert out["loss_agents"].item() == pytest.approx(expected_agents, rel=1e-5)
+    assert out["loss_global"].item() == pytest.approx(expected_global, rel=1e-5)
+
+
+def test_estimator_output_of_another_shape_is_named(stub_qnet, linear_mixer, make_batch):
+    class Broken(torch.nn.Module):
+        def forward(self, v):
+            return v.squeeze(-1)  # [*B, N]: neither [*B, 1] nor [*B, N, 1]
+
+    loss = GDQLoss(
+        stub_qnet(2, K), TensorDictModule(Broken(), [("agents", "state_value")], ["state_value"])
+    )
+    with pytest.raises(ValueError, match=r"'state_value' has shape \(3, 2\); expected \[\*B, 1\]"):
+        loss(make_batch(B, N, 2, K))
+    with pytest.raises(ValueError, match=r"\[\*B, 3, 1\], got \(4, 2, 1\)"):
+        GlobalValueMixer(3, per_agent=True)(torch.zeros(4, 2, 1))
+
+
+def _real_loss(n_agents=3, D=2, F=6, per_agent=False, **kwargs) -> GDQLoss:
     torch.manual_seed(0)
     qnet = DuelingQModule(MultiAgentDuelingNet(F, n_agents, D, K))
     mixer = TensorDictModule(
-        GlobalValueMixer(n_agents), in_keys=[("agents", "state_value")], out_keys=["state_value"]
+        GlobalValueMixer(n_agents, per_agent=per_agent),
+        in_keys=[("agents", "state_value")],
+        out_keys=["state_value"],
     )
     return GDQLoss(qnet, mixer, **{"gamma": GAMMA, **kwargs})
 
@@ -167,8 +242,9 @@ def _grads(loss_value, params):
     return torch.autograd.grad(loss_value, list(params), retain_graph=True, allow_unused=True)
 
 
-def test_agent_and_estimator_losses_do_not_cross(make_batch):
-    loss = _real_loss()
+@pytest.mark.parametrize("per_agent", [False, True])
+def test_agent_and_estimator_losses_do_not_cross(per_agent, make_batch):
+    loss = _real_loss(per_agent=per_agent)
     data = make_batch(8, 3, 2, K, obs_features=6, terminated=torch.rand(8, 3, 1) < 0.3)
     out = loss(data)
     agent_params = list(loss.agent_network_params.values(True, True))

@@ -20,16 +20,21 @@ class GlobalValueMixer(Mixer):
     with a linear output, and no global state. GDQ feeds it detached ``V_i``, so it never
     trains the agents.
 
+    ``per_agent=True`` reads the paper's estimator target ``y = r + gamma V(v')`` with a bold,
+    vector ``r``: the same centralized input, one output per agent, ``V_G,i`` learned from agent
+    ``i``'s own return (for tasks whose rewards are individual, like the navigation task).
+
     Args:
         n_agents: number of agents ``N``.
 
     Keyword Args:
+        per_agent: one output per agent instead of one joint value. Defaults to ``False``.
         num_cells: hidden widths. Defaults to ``(64, 64)``.
         activation_class: hidden activation. Defaults to ``nn.ReLU``.
         device: where the parameters live.
 
     Shapes:
-        ``[*B, N, 1]`` -> ``[*B, 1]``.
+        ``[*B, N, 1]`` -> ``[*B, 1]``, or ``[*B, N, 1]`` with ``per_agent``.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -39,12 +44,15 @@ class GlobalValueMixer(Mixer):
         >>> td = TensorDict({("agents", "state_value"): torch.zeros(8, 3, 1)}, [8])
         >>> estimator(td)["state_value"].shape
         torch.Size([8, 1])
+        >>> GlobalValueMixer(3, per_agent=True)(torch.zeros(8, 3, 1)).shape
+        torch.Size([8, 3, 1])
     """
 
     def __init__(
         self,
         n_agents: int,
         *,
+        per_agent: bool = False,
         num_cells: Sequence[int] = (64, 64),
         activation_class: type[nn.Module] = nn.ReLU,
         device: DEVICE_TYPING | None = None,
@@ -57,12 +65,26 @@ class GlobalValueMixer(Mixer):
         for cells in num_cells:
             layers += [nn.Linear(in_features, cells, device=device), activation_class()]
             in_features = cells
-        layers.append(nn.Linear(in_features, 1, device=device))
+        layers.append(nn.Linear(in_features, n_agents if per_agent else 1, device=device))
         self.net = nn.Sequential(*layers)
+        self.per_agent = per_agent
+
+    def forward(self, state_value: torch.Tensor) -> torch.Tensor:
+        """``[*B, N, 1]`` -> ``[*B, 1]`` (torchrl's checks), or ``[*B, N, 1]`` with ``per_agent``."""
+        if not self.per_agent:
+            return super().forward(state_value)
+        if state_value.shape[-2:] != (self.n_agents, 1):
+            raise ValueError(
+                f"GlobalValueMixer expected state values of shape [*B, {self.n_agents}, 1], "
+                f"got {tuple(state_value.shape)}."
+            )
+        return self.mix(state_value, None)
 
     def mix(self, chosen_action_value: torch.Tensor, state: torch.Tensor | None) -> torch.Tensor:
-        """``f_c``: the agents' state values ``[*B, N, 1]`` -> ``[*B, 1]`` (``state`` is unused).
+        """``f_c``: the agents' state values ``[*B, N, 1]`` -> ``[*B, 1]`` or ``[*B, N, 1]``.
 
-        The argument keeps torchrl's ``Mixer.mix`` name; here it holds the ``V_i``.
+        The argument keeps torchrl's ``Mixer.mix`` name; here it holds the ``V_i`` (``state`` is
+        unused).
         """
-        return self.net(chosen_action_value.squeeze(-1))
+        out = self.net(chosen_action_value.squeeze(-1))
+        return out.unsqueeze(-1) if self.per_agent else out

@@ -35,7 +35,11 @@ class GDQLoss(BranchingQLossBase):
       branches of ``loss_function(y_i, Q_i^d(s, a_d))``;
     - estimator target ``y_c = R + gamma^n M f_c'(v')`` for ``V_G(v)``, ``v = [V_i(s)]``
       detached, ``R`` the mean (or sum) of the ``G_i`` and ``M`` the termination mask;
-      ``loss_global`` = mean (PER-weighted) of ``loss_function(y_c, V_G(v))``.
+      ``loss_global`` = mean (PER-weighted) of ``loss_function(y_c, V_G(v))``;
+    - or, when the estimator writes one value per agent ``V_G,i`` ``[*B, N, 1]`` (e.g.
+      ``GlobalValueMixer(N, per_agent=True)``), ``V_G,i'`` enters agent ``i``'s target and the
+      estimator learns each agent's own return: ``y_c,i = G_i + gamma^n (1 - term_i) V_G,i'``
+      (``team_reward`` and ``global_termination`` then play no part).
 
     ``loss_agents`` sends no gradient into the estimator and ``loss_global`` none into the
     agents, so their sum can be minimised with one optimiser. The priority
@@ -45,8 +49,9 @@ class GDQLoss(BranchingQLossBase):
         agent_network: the agents' :class:`~torchrl_gdq.modules.DuelingQModule` (or any
             TensorDictModule writing the ``state_value``/``advantage``/``action_value`` keys).
         global_value_network: the estimator ``f_c``, a TensorDictModule reading
-            ``(group, "state_value")`` and writing ``"state_value"``
-            ``[*B, 1]``, e.g. around :class:`~torchrl_gdq.modules.GlobalValueMixer`.
+            ``(group, "state_value")`` and writing ``"state_value"`` ``[*B, 1]`` (or
+            ``[*B, N, 1]``, one per agent), e.g. around
+            :class:`~torchrl_gdq.modules.GlobalValueMixer`.
 
     Keyword Args:
         gamma: discount. Defaults to ``0.99``.
@@ -89,7 +94,7 @@ class GDQLoss(BranchingQLossBase):
 
     @dataclass
     class _AcceptedKeys(BranchingQLossBase._AcceptedKeys):
-        """Adds ``global_state_value``: the estimator's output ``V_G`` ``[*B, 1]``."""
+        """Adds ``global_state_value``: the estimator's ``V_G``, ``[*B, 1]`` or ``[*B, N, 1]``."""
 
         global_state_value: NestedKey = "state_value"
 
@@ -161,13 +166,19 @@ class GDQLoss(BranchingQLossBase):
         )
 
     def _global_value(self, agent_values: torch.Tensor, params: TensorDictParams) -> torch.Tensor:
-        """``f_c(v)`` under ``params``: ``[*B, N, 1]`` -> ``[*B, 1]``."""
+        """``f_c(v)`` under ``params``: ``[*B, N, 1]`` -> ``[*B, 1]`` (joint) or ``[*B, N, 1]``."""
         batch = agent_values.shape[:-2]
         td = TensorDict({self.tensor_keys.state_value: agent_values}, batch_size=batch)
         td = run_module(self.global_value_network, params, td)
-        return _require(
-            type(self).__name__, td, self.tensor_keys.global_state_value, (*batch, 1), "[*B, 1]"
-        )
+        key = self.tensor_keys.global_state_value
+        out = _require(type(self).__name__, td, key, None, "[*B, 1] or [*B, N, 1]")
+        if out.shape not in ((*batch, 1), agent_values.shape):
+            raise ValueError(
+                f"{type(self).__name__}: {key!r} has shape {tuple(out.shape)}; expected [*B, 1] = "
+                f"{(*batch, 1)} (a joint value) or [*B, N, 1] = {tuple(agent_values.shape)} "
+                "(one per agent)."
+            )
+        return out
 
     def _survival(self, nonterminal: torch.Tensor) -> torch.Tensor:
         """The estimator's bootstrap mask ``M`` ``[*B, 1]``."""
@@ -190,13 +201,18 @@ class GDQLoss(BranchingQLossBase):
                 nxt.state_value if self.next_value_from == "target" else nxt.state_value_online
             )
             next_global = self._global_value(next_value, self.target_global_value_network_params)
+            per_agent = next_global.dim() == next_value.dim()
             w = self.global_value_weight
-            value_part = w * next_global.unsqueeze(-2) + (1.0 - w) * next_value
+            shared = next_global if per_agent else next_global.unsqueeze(-2)
+            value_part = w * shared + (1.0 - w) * next_value
             agent_target = self._agent_target(tr, value_part + nxt.advantage)  # [*B, N, 1]
-            global_target = (
-                team_reduce(tr.reward, self.team_reward)
-                + tr.discount * self._survival(tr.nonterminal) * next_global
-            )
+            if per_agent:
+                global_target = self._agent_target(tr, next_global)
+            else:
+                global_target = (
+                    team_reduce(tr.reward, self.team_reward)
+                    + tr.discount * self._survival(tr.nonterminal) * next_global
+                )
         global_value = self._global_value(value.detach(), self.global_value_network_params)
 
         agent_td = agent_target - chosen

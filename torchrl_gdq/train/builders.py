@@ -246,7 +246,9 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
     common = dict(gamma=a.gamma, loss_function=a.loss_function, agent_target=a.agent_target)
     if a.name == "gdq":
         mixer = TensorDictModule(
-            GlobalValueMixer(cfg.env.n_robots, device=cfg.device),
+            GlobalValueMixer(
+                cfg.env.n_robots, per_agent=a.estimator_output == "per_agent", device=cfg.device
+            ),
             in_keys=[(GROUP, "state_value")],
             out_keys=["state_value"],
         )

@@ -84,6 +84,8 @@ class AlgoConfig:
     hard_update_interval: int = 500  # optimisation steps between hard updates
     # GDQ-only switches (see docs/gdq-stability.md)
     global_value_weight: float = 0.5  # share of V_G' in the robot target (1: the paper)
+    # the estimator's output: one joint V_G, or one V_G,i per robot learned from its own return
+    estimator_output: Literal["joint", "per_agent"] = "joint"
     team_reward: Literal["mean", "sum"] = "mean"
     global_termination: Literal["survival", "all", "none"] = "survival"
     # which agent nets give the next V_i fed to V_G' (auto: target if agent_target else online)
