@@ -176,6 +176,29 @@ def test_vmapped_agents_match_their_own_parameters(recurrent):
             torch.testing.assert_close(flat[:, i], net._empty_net(obs[:, i]))
 
 
+@pytest.mark.parametrize("num_cells,head_cells", [((128, 64), (32,)), ((16,), (8, 4)), ((), ())])
+@pytest.mark.parametrize("batch", [(), (7,), (3, 5)])
+def test_stacked_forward_equals_torchrls_vmap(num_cells, head_cells, batch):
+    """The batched-matmul forward computes what ``MultiAgentNetBase``'s vmap does: values and
+    the gradients of every parameter."""
+    from torchrl.modules.models.multiagent import MultiAgentNetBase
+
+    net = MultiAgentDuelingNet(
+        9, 3, 2, 5, num_cells=num_cells, activation_class=nn.ReLU, head_cells=head_cells
+    )
+    obs = torch.randn(*batch, 3, 9)
+    fast = net(obs)
+    fast = torch.cat([fast[0], fast[1].flatten(-2)], -1)
+    reference = MultiAgentNetBase.forward(net, obs)
+    torch.testing.assert_close(fast, reference)
+    params = list(net.parameters())
+    weight = torch.randn_like(fast)
+    g_fast = torch.autograd.grad((fast * weight).sum(), params)
+    g_ref = torch.autograd.grad((reference * weight).sum(), params)
+    for a, b in zip(g_fast, g_ref, strict=True):
+        torch.testing.assert_close(a, b)
+
+
 def test_bad_observation_shape_is_named():
     with pytest.raises(ValueError, match=r"\[\*B, N, F\] with N=3, F=35.*\(5, 2, 35\)"):
         MultiAgentDuelingNet(35, 3, 2, 5)(torch.randn(5, 2, 35))

@@ -233,11 +233,58 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
 
     def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(V [*B, N, 1], A [*B, N, D, K], Q [*B, N, D, K])`` from ``[*B, N, F]`` (``[*B, N, W, F]``)."""
-        out = super().forward(observation)
+        if self.share_params or self.recurrent:
+            out = super().forward(observation)
+        else:
+            out = self._stacked_forward(self._pre_forward_check(observation))
         value, advantage = out.split([1, out.shape[-1] - 1], dim=-1)
         advantage = advantage.unflatten(-1, (self.action_branches, self.action_choices))
         action_value = value.unsqueeze(-1) + advantage - advantage.mean(-1, keepdim=True)
         return value, advantage, action_value
+
+    def _stacked_forward(self, x: torch.Tensor) -> torch.Tensor:
+        """What ``MultiAgentNetBase``'s ``vmap`` computes, as batched matmuls over the stacked
+        per-agent parameters (several times faster on CPU for these small layers).
+
+        ``[*B, N, F]`` -> ``[*B, N, 1 + D*K]``.
+        """
+        p, net, n = self.params, self._empty_net, self.n_agents
+        batch = x.shape[:-2]
+        h = x.movedim(-2, 0).reshape(n, -1, x.shape[-1])  # [N, M, F]
+        for j, layer in enumerate(net.body):
+            h = _stacked_linear(h, p["body", str(j)]) if isinstance(layer, nn.Linear) else layer(h)
+        if net.streams is None:
+            out = _stacked_linear(h, p["head"])
+        else:
+            for j, layer in enumerate(net.streams):
+                if isinstance(layer, _GroupedLinear):
+                    h = _stacked_grouped(h, p["streams", str(j)], layer.shared_input)
+                else:
+                    h = layer(h)
+            value = _stacked_linear(h[:, :, 0], p["value"])  # [N, M, 1]
+            advantage = _stacked_grouped(h[:, :, 1:], p["advantage"], shared_input=False)
+            out = torch.cat([value, advantage.flatten(-2)], dim=-1)
+        return out.reshape(n, *batch, out.shape[-1]).movedim(0, -2)
+
+
+def _stacked_linear(x: torch.Tensor, p) -> torch.Tensor:
+    """Per-agent ``nn.Linear``: ``[N, M, in]`` with weight ``[N, out, in]`` -> ``[N, M, out]``."""
+    return torch.baddbmm(p["bias"].unsqueeze(1), x, p["weight"].transpose(1, 2))
+
+
+def _stacked_grouped(x: torch.Tensor, p, shared_input: bool) -> torch.Tensor:
+    """Per-agent :class:`_GroupedLinear` (weight ``[N, G, in, out]``): ``[N, M, in]`` (shared)
+    or ``[N, M, G, in]`` -> ``[N, M, G, out]``."""
+    weight, bias = p["weight"], p["bias"]
+    n, g, n_in, n_out = weight.shape
+    if shared_input:
+        flat = weight.permute(0, 2, 1, 3).reshape(n, n_in, g * n_out)
+        out = torch.baddbmm(bias.reshape(n, 1, g * n_out), x, flat)
+        return out.unflatten(-1, (g, n_out))
+    m = x.shape[1]
+    xs = x.permute(0, 2, 1, 3).reshape(n * g, m, n_in)
+    out = torch.baddbmm(bias.reshape(n * g, 1, n_out), xs, weight.reshape(n * g, n_in, n_out))
+    return out.reshape(n, g, m, n_out).permute(0, 2, 1, 3)
 
 
 class DuelingQModule(TensorDictModule):
