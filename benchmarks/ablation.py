@@ -7,7 +7,7 @@ peak and final success, the drop after the peak, final collisions, frames, and t
 success; a plot shows the success curves (mean over seeds) per robot count.
 
     python benchmarks/ablation.py --robots 2 4 --seeds 0 1 2 --budget 900 --marks 300 900
-    python benchmarks/ablation.py --rows defaults iql w1 --budget 300 --marks 300
+    python benchmarks/ablation.py --rows defaults iql joint --budget 300 --marks 300
     python benchmarks/ablation.py --list            # the rows and their overrides
     python benchmarks/ablation.py --report-only     # tables and plot from finished runs
 
@@ -26,32 +26,36 @@ import sys
 from pathlib import Path
 
 # slug -> (label, algo, overrides of the chosen defaults)
+JOINT = "algo.estimator_output=joint"
 ROWS: dict[str, tuple[str, str, list[str]]] = {
-    "defaults": ("GDQ, chosen defaults", "gdq", []),
+    "defaults": ("GDQ, chosen defaults (one V_G,i per robot, w=1)", "gdq", []),
     "iql": ("IQL (independent dueling DDQN)", "iql", []),
     "vdn": ("VDN", "vdn", []),
     "qmix": ("QMIX", "qmix", []),
-    "w1": ("GDQ, robot target all V_G' (the paper, w=1)", "gdq", ["algo.global_value_weight=1.0"]),
-    "w0.25": ("GDQ, a quarter V_G' (w=0.25)", "gdq", ["algo.global_value_weight=0.25"]),
-    "per-agent": (
-        "GDQ, one V_G,i per robot from its own return",
+    "joint": ("GDQ, one joint V_G of the team reward (w=1)", "gdq", [JOINT]),
+    "joint-w0.5": (
+        "GDQ, one joint V_G, half V_G' half V_i' (w=0.5, the previous default)",
         "gdq",
-        ["algo.estimator_output=per_agent"],
+        [JOINT, "algo.global_value_weight=0.5"],
     ),
-    "per-agent-w1": (
-        "GDQ, one V_G,i per robot, robot target all V_G,i' (w=1)",
-        "gdq",
-        ["algo.estimator_output=per_agent", "algo.global_value_weight=1.0"],
-    ),
+    "w0.5": ("GDQ, half V_G,i' half V_i' (w=0.5)", "gdq", ["algo.global_value_weight=0.5"]),
     "no-agent-target": ("GDQ, no robot target network", "gdq", ["algo.agent_target=false"]),
     "vg-online": ("GDQ, V_G' fed by online V_i", "gdq", ["algo.next_value_from=online"]),
-    "term-none": ("GDQ, estimator bootstrap unmasked", "gdq", ["algo.global_termination=none"]),
-    "term-all": (
-        "GDQ, estimator stops when any robot crashes",
+    "joint-term-none": (
+        "GDQ, joint V_G, estimator bootstrap unmasked",
         "gdq",
-        ["algo.global_termination=all"],
+        [JOINT, "algo.global_termination=none"],
     ),
-    "team-sum": ("GDQ, estimator on the team reward sum", "gdq", ["algo.team_reward=sum"]),
+    "joint-term-all": (
+        "GDQ, joint V_G, estimator stops when any robot crashes",
+        "gdq",
+        [JOINT, "algo.global_termination=all"],
+    ),
+    "joint-team-sum": (
+        "GDQ, joint V_G of the team reward sum",
+        "gdq",
+        [JOINT, "algo.team_reward=sum"],
+    ),
     "uniform": ("GDQ, uniform replay", "gdq", ["replay.prioritized=false"]),
     "nstep1": ("GDQ, 1-step returns", "gdq", ["algo.n_step=1"]),
     "nstep3": ("GDQ, 3-step returns (the first default)", "gdq", ["algo.n_step=3"]),

@@ -1,6 +1,7 @@
 """The main job: train 4 robots with GDQ on the lidar navigation task, then evaluate.
 
-Runs a few minutes on a laptop CPU with the defaults, and prints the greedy success rate on the
+Runs a few minutes on a laptop CPU with the defaults (a collector process beside the learner
+when there are two cores), and prints the greedy success rate on the
 training map and on the unseen test map before and after training. Any config key can be
 overridden on the command line::
 
@@ -25,6 +26,10 @@ from torchrl_gdq.cli import format_table  # noqa: E402
 from torchrl_gdq.train import Trainer, builders, evaluate, load_config  # noqa: E402
 
 DEFAULTS = ["algo=gdq", "env.n_robots=4", "time_budget_s=180", "total_frames=2000000"]
+# With two cores or more the envs step in a collector process beside the learner: 1.3x the env
+# steps per second at N = 4 (benchmarks/pipeline_profile.py); the run is then not bit-for-bit
+# reproducible (collector_processes=0 is).
+DEFAULTS += ["collector_processes=1"] if (os.cpu_count() or 1) >= 2 else []
 QUICK = ["time_budget_s=20", "eval.steps=300", "eval.num_envs=4", "replay.warmup_frames=500"]
 
 

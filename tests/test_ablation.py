@@ -66,7 +66,7 @@ def test_tables_average_over_seeds(tmp_path):
     summaries = ablation.collect(tmp_path, ["defaults", "iql"], [2, 4], marks=[300])
     assert list(summaries) == [("defaults", 4)]  # no iql runs, no N=2 runs
     md = ablation.table(summaries, [300])
-    assert "| GDQ, chosen defaults | 4 | 2 | 70.0 ± 14.1 |" in md
+    assert "| GDQ, chosen defaults (one V_G,i per robot, w=1) | 4 | 2 | 70.0 ± 14.1 |" in md
     speed = learning_speed.table(summaries)
     assert "| gdq | 4 | 2 | 300 | 30 | - | 0/2 | 70.0 ± 14.1 |" in speed  # one seed reached 80
     ablation.plot(tmp_path, ["defaults"], [4], tmp_path / "a.png")

@@ -101,11 +101,11 @@ def test_coop_nav_brings_the_papers_defaults(tmp_path, how):
     assert cfg.model.stream_cells == 0 and cfg.optim.lr == 1e-3
     # the protocol's settings where the task differs from navigation (the lr now coincides)
     assert (cfg.algo.gamma, cfg.algo.loss_function, cfg.algo.n_step) == (0.95, "l2", 3)
-    assert cfg.algo.global_value_weight == 1.0 and cfg.env.num_envs == 32
+    assert cfg.algo.estimator_output == "joint" and cfg.env.num_envs == 32
     nav = load_config()
     assert nav.env.n_robots == 4 and nav.model.num_cells == (128, 128)
     assert (nav.algo.gamma, nav.algo.loss_function, nav.algo.n_step) == (0.99, "smooth_l1", 10)
-    assert nav.algo.global_value_weight == 0.5 and nav.env.num_envs == 16
+    assert nav.algo.estimator_output == "per_agent" and nav.env.num_envs == 16
 
 
 def test_explicit_keys_beat_the_env_preset(tmp_path):
@@ -125,14 +125,15 @@ def test_chosen_training_defaults_are_pinned():
     a, r, o, e = cfg.algo, cfg.replay, cfg.optim, cfg.exploration
     assert (a.name, a.gamma, a.n_step, a.loss_function) == ("gdq", 0.99, 10, "smooth_l1")
     assert (a.agent_target, a.target_update, a.tau) == (True, "soft", 0.005)
-    assert (a.global_value_weight, a.team_reward, a.global_termination) == (0.5, "mean", "survival")
-    assert a.next_value_from == "auto"
+    assert (a.global_value_weight, a.team_reward, a.global_termination) == (1.0, "mean", "survival")
+    assert (a.estimator_output, a.next_value_from) == ("per_agent", "auto")
     assert (r.prioritized, r.alpha, r.beta_start, r.beta_end) == (True, 0.6, 0.4, 1.0)
     assert (o.lr, o.grad_clip, o.lr_schedule, o.updates_per_batch) == (1e-3, 10.0, "constant", 4)
     assert (e.eps_start, e.eps_end, e.anneal_frames) == (1.0, 0.05, 60_000)
     small = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[8]"])
     env = builders.make_env(small)
     loss, _ = builders.make_loss(small, builders.make_qnet(small, env), env)
-    assert loss.global_value_weight == 0.5 and loss.team_reward == "mean"
+    assert loss.global_value_weight == 1.0 and loss.team_reward == "mean"
+    assert loss.global_value_network.module.per_agent  # one V_G,i per robot
     assert loss.global_termination == "survival" and loss.next_value_from == "target"
     assert loss.agent_target

@@ -237,7 +237,7 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
         >>> env = make_env(cfg)
         >>> loss, updater = make_loss(cfg, make_qnet(cfg, env), env)
         >>> type(loss).__name__, type(updater).__name__, loss.global_value_weight
-        ('GDQLoss', 'SoftUpdate', 0.5)
+        ('GDQLoss', 'SoftUpdate', 1.0)
         >>> qmix_cfg = load_config(overrides=["algo=qmix", "env.n_robots=2"])
         >>> type(make_loss(qmix_cfg, make_qnet(qmix_cfg, env), env)[0]).__name__
         'BranchingMixerDQNLoss'

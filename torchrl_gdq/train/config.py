@@ -83,9 +83,10 @@ class AlgoConfig:
     tau: float = 0.005  # soft update rate
     hard_update_interval: int = 500  # optimisation steps between hard updates
     # GDQ-only switches (see docs/gdq-stability.md)
-    global_value_weight: float = 0.5  # share of V_G' in the robot target (1: the paper)
-    # the estimator's output: one joint V_G, or one V_G,i per robot learned from its own return
-    estimator_output: Literal["joint", "per_agent"] = "joint"
+    global_value_weight: float = 1.0  # share of V_G' in the robot target (1: the paper)
+    # the estimator's output: one V_G,i per robot learned from its own return (the paper's bold r;
+    # learned fastest on navigation, docs/gdq-stability.md), or one joint V_G of the team reward
+    estimator_output: Literal["joint", "per_agent"] = "per_agent"
     team_reward: Literal["mean", "sum"] = "mean"
     global_termination: Literal["survival", "all", "none"] = "survival"
     # which agent nets give the next V_i fed to V_G' (auto: target if agent_target else online)
@@ -225,7 +226,7 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
         "algo.gamma": 0.95,
         "algo.loss_function": "l2",
         "algo.n_step": 3,  # 25-step episodes; the navigation default (10) is tuned for 500-step epochs
-        "algo.global_value_weight": 1.0,  # the paper's GDQ (navigation's 0.5 was tuned there)
+        "algo.estimator_output": "joint",  # the shared reward of the task: one team value
         "env.num_envs": 32,
         "frames_per_batch": 256,  # 8 steps of the 32 envs
         "optim.updates_per_batch": 8,  # 1 update per 32 env steps, ~8 replays per transition
