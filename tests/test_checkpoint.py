@@ -45,3 +45,29 @@ def test_loading_never_runs_code(tmp_path):
     torch.save({"format": 1, "x": Evil()}, tmp_path / "ckpt-1" / "state.pt")
     with pytest.raises(CheckpointError):
         load_checkpoint(tmp_path / "ckpt-1")
+
+
+def test_a_run_saved_before_estimator_output_existed_loads_as_joint(tmp_path):
+    """Checkpoints saved before ``algo.estimator_output`` hold a joint estimator (one output):
+    loading them must rebuild that, not today's per-robot default."""
+    from torchrl_gdq.train import builders, load_config, load_policy
+    from torchrl_gdq.train.config import config_to_dict
+
+    cfg = load_config(
+        overrides=[
+            "env.n_robots=2",
+            "eval.num_envs=1",
+            "model.num_cells=[16]",
+            "algo.estimator_output=joint",
+        ]
+    )
+    env = builders.make_env(cfg, train=False)
+    loss, _ = builders.make_loss(cfg, builders.make_qnet(cfg, env), env)
+    old = config_to_dict(cfg)
+    del old["algo"]["estimator_output"]
+    save_checkpoint(
+        tmp_path, "ckpt-0000000000", {"format": 1, "config": old, "loss_module": loss.state_dict()}
+    )
+    loaded, _ = load_policy(tmp_path)
+    assert loaded.algo.estimator_output == "joint"
+    assert load_config().algo.estimator_output == "per_agent"

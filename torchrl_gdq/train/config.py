@@ -26,6 +26,7 @@ __all__ = [
     "load_config",
     "config_to_dict",
     "config_from_dict",
+    "saved_config",
     "save_config",
     "ENV_PRESETS",
 ]
@@ -438,6 +439,28 @@ def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ())
         _apply(cfg, key, value)
     _check_ranges(cfg)
     return cfg
+
+
+# Keys added after runs had been saved without them -> the value those runs trained with.
+ADDED_KEYS: dict[str, dict[str, Any]] = {"algo": {"estimator_output": "joint"}}
+
+
+def saved_config(data: dict[str, Any], overrides: typing.Sequence[str] = ()) -> TrainConfig:
+    """The config of a saved run (a checkpoint's, ``result.json``'s): :func:`config_from_dict`,
+    with every key added since the run was saved set to what the run trained with.
+
+    Examples:
+        >>> old = config_to_dict(load_config())
+        >>> del old["algo"]["estimator_output"]  # a run saved before the key existed
+        >>> saved_config(old).algo.estimator_output, load_config().algo.estimator_output
+        ('joint', 'per_agent')
+    """
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    for section, keys in ADDED_KEYS.items():
+        if isinstance(data.get(section), dict):
+            for key, value in keys.items():
+                data[section].setdefault(key, value)
+    return config_from_dict(data, overrides)
 
 
 def load_config(

@@ -89,10 +89,10 @@ def load_policy(checkpoint: str | Path, device: str | None = None):
     """
     from torchrl_gdq.train import builders
     from torchrl_gdq.train.checkpoint import load_checkpoint
-    from torchrl_gdq.train.config import config_from_dict
+    from torchrl_gdq.train.config import saved_config
 
     state, _ = load_checkpoint(checkpoint)
-    cfg = config_from_dict(state["config"], [f"device={device}"] if device else [])
+    cfg = saved_config(state["config"], [f"device={device}"] if device else [])
     env = builders.make_env(cfg, train=False)
     qnet = builders.make_qnet(cfg, env)
     loss, _ = builders.make_loss(cfg, qnet, env)
