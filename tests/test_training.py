@@ -182,3 +182,21 @@ def test_evaluate_checkpoint_on_coop_nav(tmp_path, backend):
     out = evaluate_checkpoint(tmp_path, steps=50, num_envs=2)
     assert out["episodes"] == 4  # 2 envs x 50 steps of 25-step episodes
     assert out["collision_percentage"] >= 0 and out["landmark_distance"] > 0
+
+
+@pytest.mark.parametrize(
+    "schedule,expected", [("constant", 1.0), ("linear", 0.55), ("cosine", 0.55)]
+)
+def test_lr_schedule_follows_the_time_budget(tmp_path, schedule, expected):
+    """A run ended by its time budget decays its learning rate over that budget (with
+    ``total_frames`` far away, an update-count schedule would stay at the start)."""
+    cfg = _cfg(*NAV, f"optim.lr_schedule={schedule}", "time_budget_s=100", "total_frames=10000000")
+    trainer = Trainer(cfg, tmp_path / "run")
+    trainer.frames, trainer.train_time = 1000, 50.0  # half of the time, 0.01 % of the frames
+    trainer.scheduler.step()
+    lr = trainer.optimizer.param_groups[0]["lr"]
+    assert lr == pytest.approx(cfg.optim.lr * expected)
+    trainer.train_time = 100.0
+    trainer.scheduler.step()
+    end = 1.0 if schedule == "constant" else cfg.optim.lr_end_factor
+    assert trainer.optimizer.param_groups[0]["lr"] == pytest.approx(cfg.optim.lr * end)

@@ -6,6 +6,8 @@ Every algorithm gets the same networks, buffer, n-step, exploration and loop; on
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -321,11 +323,18 @@ def make_replay(cfg: TrainConfig, generator: torch.Generator):
     )
 
 
-def make_scheduler(cfg: TrainConfig, optimizer: torch.optim.Optimizer):
-    """Learning-rate schedule over the run's expected number of updates.
+def make_scheduler(
+    cfg: TrainConfig,
+    optimizer: torch.optim.Optimizer,
+    progress: Callable[[], float] | None = None,
+):
+    """Learning-rate schedule over the run's progress.
 
-    ``optim.lr_schedule``: ``constant``, ``linear`` (to ``lr * lr_end_factor``) or ``cosine``,
-    over ``total_frames / frames_per_batch * updates_per_batch`` updates.
+    ``optim.lr_schedule``: ``constant``, ``linear`` (to ``lr * lr_end_factor``) or ``cosine``.
+    ``progress`` returns how far the run is, in ``[0, 1]`` (the :class:`Trainer` passes the
+    larger of ``frames / total_frames`` and ``time / time_budget_s``, so that a run ended by its
+    time budget still decays); without it, the progress is the update count over
+    ``total_frames / frames_per_batch * updates_per_batch`` updates.
 
     Examples:
         >>> from torchrl_gdq.train import load_config
@@ -341,15 +350,17 @@ def make_scheduler(cfg: TrainConfig, optimizer: torch.optim.Optimizer):
     o = cfg.optim
     batches = max(1, cfg.total_frames // cfg.frames_per_batch)
     total = max(1, batches * o.updates_per_batch)
-    if o.lr_schedule == "linear":
-        return torch.optim.lr_scheduler.LinearLR(
-            optimizer, start_factor=1.0, end_factor=o.lr_end_factor, total_iters=total
-        )
-    if o.lr_schedule == "cosine":
-        return torch.optim.lr_scheduler.CosineAnnealingLR(
-            optimizer, T_max=total, eta_min=o.lr * o.lr_end_factor
-        )
-    return torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0)
+    end = o.lr_end_factor
+
+    def factor(step: int) -> float:
+        p = min(1.0, max(0.0, progress() if progress is not None else step / total))
+        if o.lr_schedule == "linear":
+            return 1.0 - (1.0 - end) * p
+        if o.lr_schedule == "cosine":
+            return end + (1.0 - end) * 0.5 * (1.0 + math.cos(math.pi * p))
+        return 1.0
+
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
 
 
 def write_gif(cfg: TrainConfig, policy: TensorDictSequential, path: Path, steps: int = 300) -> None:

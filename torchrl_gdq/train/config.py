@@ -104,7 +104,7 @@ class ReplayConfig:
     prioritized: bool = True
     alpha: float = 0.6
     beta_start: float = 0.4
-    beta_end: float = 1.0
+    beta_end: float = 1.0  # reached at total_frames (a run that its time budget ends stops short)
     warmup_frames: int = 2_000  # transitions collected before the first update
 
 

@@ -85,7 +85,10 @@ class Trainer:
         self.optimizer = torch.optim.Adam(
             self.loss_module.parameters(), lr=cfg.optim.lr, fused=True
         )
-        self.scheduler = builders.make_scheduler(cfg, self.optimizer)
+        self.frames = 0
+        self.updates = 0
+        self.train_time = 0.0
+        self.scheduler = builders.make_scheduler(cfg, self.optimizer, self._progress)
         self.buffer_rng = torch.Generator().manual_seed(cfg.seed + 1)
         self.buffer = builders.make_replay(cfg, self.buffer_rng)
         self.nstep = NStepBuilder(
@@ -106,9 +109,6 @@ class Trainer:
         self.metrics = make_task_metrics(cfg.env.name, cfg.env.n_robots)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.logger = RunLogger(cfg, self.run_dir)
-        self.frames = 0
-        self.updates = 0
-        self.train_time = 0.0
         self.last_log = self.last_eval = self.last_ckpt = 0
         self.history: list[dict[str, float]] = []
         self.eval_history: list[dict[str, float]] = []
@@ -204,6 +204,12 @@ class Trainer:
         return path
 
     # ------------------------------------------------------------------ loop
+    def _progress(self) -> float:
+        """How far the run is, in ``[0, 1]``: the larger of its frame and its time budget shares."""
+        cfg = self.cfg
+        by_time = self.train_time / cfg.time_budget_s if cfg.time_budget_s > 0 else 0.0
+        return min(1.0, max(self.frames / cfg.total_frames, by_time))
+
     def _beta(self) -> float:
         sampler = getattr(self.buffer, "_sampler", None)
         return float(getattr(sampler, "beta", 0.0))
