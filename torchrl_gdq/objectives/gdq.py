@@ -203,8 +203,8 @@ class GDQLoss(BranchingQLossBase):
             next_global = self._global_value(next_value, self.target_global_value_network_params)
             per_agent = next_global.dim() == next_value.dim()
             w = self.global_value_weight
-            shared = next_global if per_agent else next_global.unsqueeze(-2)
-            value_part = w * shared + (1.0 - w) * next_value
+            v_g = next_global if per_agent else next_global.unsqueeze(-2)  # [*B, N or 1, 1]
+            value_part = w * v_g + (1.0 - w) * next_value
             agent_target = self._agent_target(tr, value_part + nxt.advantage)  # [*B, N, 1]
             if per_agent:
                 global_target = self._agent_target(tr, next_global)
