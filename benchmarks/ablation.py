@@ -32,6 +32,13 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     "iql": ("IQL (independent dueling DDQN)", "iql", []),
     "vdn": ("VDN", "vdn", []),
     "qmix": ("QMIX", "qmix", []),
+    "lidar-range": (
+        "GDQ, lidar as range / 3.5 (the previous default)",
+        "gdq",
+        ["env.lidar_encoding=range"],
+    ),
+    "iql-lidar-range": ("IQL, lidar as range / 3.5", "iql", ["env.lidar_encoding=range"]),
+    "lidar-log": ("GDQ, lidar as log range", "gdq", ["env.lidar_encoding=log"]),
     "joint": ("GDQ, one joint V_G of the team reward (w=1)", "gdq", [JOINT]),
     "joint-w0.5": (
         "GDQ, one joint V_G, half V_G' half V_i' (w=0.5, the previous default)",

@@ -47,11 +47,12 @@ def test_loading_never_runs_code(tmp_path):
         load_checkpoint(tmp_path / "ckpt-1")
 
 
-def test_a_run_saved_before_estimator_output_existed_loads_as_joint(tmp_path):
-    """Checkpoints saved before ``algo.estimator_output`` hold a joint estimator (one output):
-    loading them must rebuild that, not today's per-robot default."""
+def test_a_run_saved_before_a_key_existed_loads_with_what_it_trained_with(tmp_path):
+    """Checkpoints saved before ``algo.estimator_output`` and ``env.lidar_encoding`` hold a joint
+    estimator (one output) trained on range-encoded lidar: loading them must rebuild that, not
+    today's defaults (per robot, inverse)."""
     from torchrl_gdq.train import builders, load_config, load_policy
-    from torchrl_gdq.train.config import config_to_dict
+    from torchrl_gdq.train.config import ADDED_KEYS, config_to_dict
 
     cfg = load_config(
         overrides=[
@@ -59,15 +60,20 @@ def test_a_run_saved_before_estimator_output_existed_loads_as_joint(tmp_path):
             "eval.num_envs=1",
             "model.num_cells=[16]",
             "algo.estimator_output=joint",
+            "env.lidar_encoding=range",
         ]
     )
     env = builders.make_env(cfg, train=False)
     loss, _ = builders.make_loss(cfg, builders.make_qnet(cfg, env), env)
     old = config_to_dict(cfg)
-    del old["algo"]["estimator_output"]
+    for section, keys in ADDED_KEYS.items():
+        for key in keys:
+            del old[section][key]
     save_checkpoint(
         tmp_path, "ckpt-0000000000", {"format": 1, "config": old, "loss_module": loss.state_dict()}
     )
     loaded, _ = load_policy(tmp_path)
     assert loaded.algo.estimator_output == "joint"
-    assert load_config().algo.estimator_output == "per_agent"
+    assert builders.make_env(loaded, train=False).lidar_encoding == "range"
+    now = load_config()
+    assert (now.algo.estimator_output, now.env.lidar_encoding) == ("per_agent", "inverse")

@@ -11,7 +11,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import check_env_specs, step_mdp
 
-from torchrl_gdq.envs import Map, MultiRobotNavEnv
+from torchrl_gdq.envs import Map, MultiRobotNavEnv, decode_lidar, encode_lidar
 
 R = 0.105
 DT = 0.05
@@ -512,6 +512,32 @@ def test_lidar_noise():
     assert 0.02 < diff.abs().mean().item() < 0.08
     again = MultiRobotNavEnv(num_envs=2, n_robots=3, seed=9, lidar_noise=0.05).reset()
     assert torch.equal(again["agents", "observation"], b["agents", "observation"])
+
+
+@pytest.mark.parametrize("encoding", ["inverse", "log"])
+def test_lidar_encodings_carry_the_same_ranges(encoding):
+    """Every encoding is a function of the same clipped ranges, and ``decode_lidar`` inverts it."""
+    plain = MultiRobotNavEnv(num_envs=2, n_robots=3, seed=4).reset()["agents", "observation"]
+    env = MultiRobotNavEnv(num_envs=2, n_robots=3, seed=4, lidar_encoding=encoding)
+    obs = env.reset()["agents", "observation"]
+    ranges = plain[..., :33] * 3.5
+    assert ranges.min() < 1.0 and ranges.max() > 2.0  # near walls and far ones in the scan
+    torch.testing.assert_close(decode_lidar(obs[..., :33], encoding), ranges)
+    torch.testing.assert_close(obs[..., 33:], plain[..., 33:])  # the goal part is unchanged
+    if encoding == "inverse":
+        torch.testing.assert_close(obs[..., :33], 0.12 / ranges)
+    r = torch.tensor([0.0, 0.12, 0.5, 3.5, 10.0])
+    enc = encode_lidar(r, encoding)
+    assert (enc >= 0).all() and (enc <= 1).all()
+    assert (enc.diff() <= 0).all() if encoding == "inverse" else (enc.diff() >= 0).all()
+    torch.testing.assert_close(decode_lidar(enc, encoding), r.clamp(0.12, 3.5))
+
+
+def test_unknown_lidar_encoding_is_named():
+    with pytest.raises(ValueError, match="lidar_encoding .*'sqrt'"):
+        MultiRobotNavEnv(num_envs=1, n_robots=2, lidar_encoding="sqrt")
+    with pytest.raises(ValueError, match="'sqrt' is not one of"):
+        encode_lidar(torch.ones(3), "sqrt")
 
 
 # ------------------------------------------------------------------------------ seeding and state

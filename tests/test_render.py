@@ -27,6 +27,15 @@ def test_render_env_rgb_array():
         env.render(env_index=2)
 
 
+def test_render_draws_the_same_rays_whatever_the_lidar_encoding():
+    frames = []
+    for encoding in ("range", "inverse"):
+        env = MultiRobotNavEnv(num_envs=1, n_robots=3, seed=2, lidar_encoding=encoding)
+        env.reset()
+        frames.append(env.render().astype(int))
+    assert np.abs(frames[0] - frames[1]).max() <= 1  # float rounding of the decoded ranges
+
+
 def test_render_frame_draws_where_the_robot_is():
     m = Map.get("train")
     a = render_frame(m, torch.tensor([[-2.0, -2.0]]), torch.tensor([0.0]), size=200)

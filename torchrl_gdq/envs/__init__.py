@@ -3,16 +3,25 @@
 from torchrl_gdq.envs.geometry import StaticScene
 from torchrl_gdq.envs.lidar import Lidar, lidar_angles
 from torchrl_gdq.envs.maps import Map, MapError
-from torchrl_gdq.envs.navigation import MultiRobotNavEnv, NestedResetMixin
+from torchrl_gdq.envs.navigation import (
+    LIDAR_ENCODINGS,
+    MultiRobotNavEnv,
+    NestedResetMixin,
+    decode_lidar,
+    encode_lidar,
+)
 from torchrl_gdq.envs.render import render_env, render_frame, save_gif, save_png, save_rollout
 
 __all__ = [
+    "LIDAR_ENCODINGS",
     "Lidar",
     "Map",
     "MapError",
     "MultiRobotNavEnv",
     "NestedResetMixin",
     "StaticScene",
+    "decode_lidar",
+    "encode_lidar",
     "lidar_angles",
     "render_env",
     "render_frame",

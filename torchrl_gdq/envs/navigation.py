@@ -37,7 +37,14 @@ from torchrl_gdq.envs.geometry import wrap_angle
 from torchrl_gdq.envs.lidar import Lidar, lidar_angles
 from torchrl_gdq.envs.maps import Map
 
-__all__ = ["BranchActionSpec", "MultiRobotNavEnv", "NestedResetMixin"]
+__all__ = [
+    "LIDAR_ENCODINGS",
+    "BranchActionSpec",
+    "MultiRobotNavEnv",
+    "NestedResetMixin",
+    "decode_lidar",
+    "encode_lidar",
+]
 
 ROBOT_RADIUS = 0.105
 DT = 0.05
@@ -51,6 +58,47 @@ OBS_DIM = N_RAYS + 2
 STATE_PER_ROBOT = 3 + 2 + OBS_DIM
 COMPILE_MIN_ROBOTS = 2048  # compile_lidar=None compiles the lidar from this many robots (CPU)
 COLLISION_TOLERANCE = 1e-5  # contact within 10 µm counts as a collision (float32 safety)
+LIDAR_ENCODINGS = ("range", "inverse", "log")
+
+
+def encode_lidar(ranges: Tensor, encoding: str = "range") -> Tensor:
+    """The lidar part of an observation from ranges in metres (any shape), clipped to the sensor.
+
+    ``"range"``: ``r / 3.5`` in ``[0.034, 1]`` (``docs/navigation-env.md``'s contract);
+    ``"inverse"``: ``0.12 / r`` in ``[0.034, 1]``, 1 at the sensor's minimum range, so the
+    centimetres next to an obstacle span most of the input; ``"log"``:
+    ``log(r / 0.12) / log(3.5 / 0.12)`` in ``[0, 1]``.
+
+    Examples:
+        >>> r = torch.tensor([0.05, 0.24, 3.5, 9.0])
+        >>> encode_lidar(r, "inverse")
+        tensor([1.0000, 0.5000, 0.0343, 0.0343])
+    """
+    r = ranges.clamp(MIN_RANGE, MAX_RANGE)
+    if encoding == "range":
+        return r / MAX_RANGE
+    if encoding == "inverse":
+        return MIN_RANGE / r
+    if encoding == "log":
+        return torch.log(r / MIN_RANGE) / math.log(MAX_RANGE / MIN_RANGE)
+    raise ValueError(f"lidar encoding {encoding!r} is not one of {LIDAR_ENCODINGS}")
+
+
+def decode_lidar(values: Tensor, encoding: str = "range") -> Tensor:
+    """The clipped ranges (m) that :func:`encode_lidar` turned into ``values``.
+
+    Examples:
+        >>> r = torch.tensor([0.12, 1.0, 3.5])
+        >>> torch.allclose(decode_lidar(encode_lidar(r, "log"), "log"), r)
+        True
+    """
+    if encoding == "range":
+        return values * MAX_RANGE
+    if encoding == "inverse":
+        return MIN_RANGE / values
+    if encoding == "log":
+        return MIN_RANGE * torch.exp(values * math.log(MAX_RANGE / MIN_RANGE))
+    raise ValueError(f"lidar encoding {encoding!r} is not one of {LIDAR_ENCODINGS}")
 
 
 class BranchActionSpec(MultiCategorical):
@@ -129,6 +177,9 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         horizon: env steps after which the root ``truncated`` / ``done`` is set (``None``:
             never); the Collector then resets the env globally.
         lidar_noise: standard deviation (m) of Gaussian noise added to the ranges before clipping.
+        lidar_encoding: how the observation's 33 lidar entries encode the clipped ranges
+            (:func:`encode_lidar`): ``"range"`` (``r / 3.5``, the default), ``"inverse"``
+            (``0.12 / r``, what training uses: it learns much faster) or ``"log"``.
         history: if set, also output ``(group, "observation_history")`` ``[B, N, W, 35]`` with the
             robot's last ``W`` observations (oldest first), restarted at each epoch start.
         flat_actions: take ``(group, "action")`` as a flat 25-way index ``ang * 5 + lin`` ``[B, N]``
@@ -170,6 +221,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         epoch_timeout: int = 500,
         horizon: int | None = 3000,
         lidar_noise: float = 0.0,
+        lidar_encoding: str = "range",
         history: int | None = None,
         flat_actions: bool = False,
         group: str = "agents",
@@ -199,6 +251,10 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
             )
         if lidar_noise < 0:
             raise ValueError(f"lidar_noise must be >= 0, got {lidar_noise}")
+        if lidar_encoding not in LIDAR_ENCODINGS:
+            raise ValueError(
+                f"lidar_encoding must be one of {LIDAR_ENCODINGS}, got {lidar_encoding!r}"
+            )
         device = torch.device(device)
         B, N = int(num_envs), int(n_robots)
         super().__init__(device=device, batch_size=torch.Size([B]))
@@ -223,6 +279,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         self.epoch_timeout = None if epoch_timeout is None else int(epoch_timeout)
         self.horizon = None if horizon is None else int(horizon)
         self.lidar_noise = float(lidar_noise)
+        self.lidar_encoding = lidar_encoding
         self.history = None if history is None else int(history)
         self.flat_actions = bool(flat_actions)
         self.respawn_gap = float(respawn_gap)
@@ -784,7 +841,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         if self.lidar_noise > 0:
             noise = torch.randn(ranges.shape, generator=self._gen, device=self.device)
             ranges = ranges + self.lidar_noise * noise
-        lidar = ranges.clamp(MIN_RANGE, MAX_RANGE).mul_(1.0 / MAX_RANGE)
+        lidar = encode_lidar(ranges, self.lidar_encoding)
         delta = goal - pos
         dist = delta.norm(dim=-1, keepdim=True) / self.diagonal
         heading = (

@@ -161,12 +161,12 @@ def render_env(
         >>> save_png(frame, "room.png").name
         'room.png'
     """
-    from torchrl_gdq.envs.navigation import MAX_RANGE, N_RAYS
+    from torchrl_gdq.envs.navigation import N_RAYS, decode_lidar
 
     i = int(env_index)
     if not 0 <= i < env.num_envs:
         raise IndexError(f"env_index {env_index} out of range for num_envs={env.num_envs}")
-    ranges = env.obs[i, :, :N_RAYS] * MAX_RANGE if lidar else None
+    ranges = decode_lidar(env.obs[i, :, :N_RAYS], env.lidar_encoding) if lidar else None
     if title is None:
         title = f"{env.map.name} | env {i} | step {int(env.t[i])}"
     return render_frame(

@@ -93,6 +93,7 @@ def make_env(
             horizon=e.horizon,
             history=e.history or None,
             lidar_noise=e.lidar_noise,
+            lidar_encoding=e.lidar_encoding,
             seed=seed,
             device=cfg.device,
         )

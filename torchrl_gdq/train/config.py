@@ -56,6 +56,8 @@ class EnvConfig:
     horizon: int = 2000  # env steps before a global truncation
     history: int = 0  # observation window for the recurrent core (0: none)
     lidar_noise: float = 0.0
+    # 0.12 / range: GDQ N=4 72-73 % at 150k env steps (2 seeds) against 59 % with range / 3.5
+    lidar_encoding: Literal["range", "inverse", "log"] = "inverse"
     backend: Literal["vmas", "pettingzoo"] = "vmas"  # coop_nav only
     max_steps: int = 25  # coop_nav episode length
 
@@ -442,7 +444,10 @@ def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ())
 
 
 # Keys added after runs had been saved without them -> the value those runs trained with.
-ADDED_KEYS: dict[str, dict[str, Any]] = {"algo": {"estimator_output": "joint"}}
+ADDED_KEYS: dict[str, dict[str, Any]] = {
+    "env": {"lidar_encoding": "range"},
+    "algo": {"estimator_output": "joint"},
+}
 
 
 def saved_config(data: dict[str, Any], overrides: typing.Sequence[str] = ()) -> TrainConfig:
@@ -479,7 +484,7 @@ def load_config(
         >>> load_config(overrides=["env.robots=2"])
         Traceback (most recent call last):
         ...
-        torchrl_gdq.train.config.ConfigError: unknown config key 'env.robots': 'robots' is not in env (expected one of ['backend', 'epoch_timeout', 'history', 'horizon', 'lidar_noise', 'map', 'max_steps', 'n_robots', 'name', 'num_envs'])
+        torchrl_gdq.train.config.ConfigError: unknown config key 'env.robots': 'robots' is not in env (expected one of ['backend', 'epoch_timeout', 'history', 'horizon', 'lidar_encoding', 'lidar_noise', 'map', 'max_steps', 'n_robots', 'name', 'num_envs'])
     """
     data: dict[str, Any] = {}
     if path is not None:
