@@ -1,0 +1,138 @@
+"""How a trained policy's epochs end, and where its collisions come from.
+
+Runs a saved run's greedy policy (or, with ``--eps``, the epsilon-greedy one it trained with) on
+a map and sorts every epoch end: success, timeout, a collision with a wall or obstacle, or a
+collision with another robot. For each collision it also records the linear-velocity action of
+the crashing step and the bearing of the shortest lidar ray just before it (left, ahead,
+right), which tells head-on crashes from side swipes. Usage::
+
+    python benchmarks/failure_modes.py runs/gdq-n4-s0-... --map train
+    python benchmarks/failure_modes.py RUN --map test --eps 0.05 --steps 2000 --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+from torchrl_gdq.envs.navigation import (
+    LIDAR_ENCODINGS,
+    N_RAYS,
+    ROBOT_RADIUS,
+    MultiRobotNavEnv,
+    decode_lidar,
+)
+from torchrl_gdq.train import builders
+from torchrl_gdq.train.evaluate import load_policy
+
+TOUCH = (
+    0.01  # a robot within radius + 1 cm of an obstacle (or 2 radii + 1 cm of a robot) touched it
+)
+
+
+def bearing(ray: int) -> str:
+    """``"left"`` (+120..+45 deg), ``"ahead"`` (+37.5..-37.5 deg) or ``"right"``."""
+    return "left" if ray < 10 else ("ahead" if ray <= 22 else "right")
+
+
+@torch.no_grad()
+def count_failures(
+    env: MultiRobotNavEnv, policy, steps: int, eps: float = 0.0, seed: int = 0
+) -> dict:
+    """Epoch ends of ``policy`` on ``env`` (from its current state) over ``steps`` env steps.
+
+    Args:
+        env: a navigation env (already reset or placed).
+        policy: reads ``("agents", "observation")`` ``[B, N, 35]``, writes ``("agents", "action")``
+            ``[B, N, 2]``.
+        eps: probability of a uniformly random action per branch.
+
+    Returns:
+        ``epochs`` and the percentages of ``success``, ``timeout``, ``static`` and ``robot``
+        collisions; ``collisions``: counts by ``"<bearing>, fast|slow"`` (fast: linear action
+        0.15 or 0.2 m/s) of the shortest lidar ray before the crash.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    ends = collections.Counter()
+    crashes = collections.Counter()
+    for _ in range(steps):
+        obs = env.obs.clone()
+        td = TensorDict({("agents", "observation"): obs}, [env.num_envs])
+        action = policy(td)["agents", "action"]
+        if eps > 0:
+            explore = torch.rand(action.shape, generator=gen) < eps
+            action = torch.where(explore, torch.randint(0, 5, action.shape, generator=gen), action)
+        info = env.step_raw(action[..., 0], action[..., 1])["info"]
+        for name in ("success", "timeout"):
+            ends[name] += int(info[name].sum())
+        for b, i in info["collision"].squeeze(-1).nonzero().tolist():
+            pos = env.pos[b, i]
+            others = (env.pos[b] - pos).norm(dim=-1)
+            others[i] = float("inf")
+            by_robot = float(others.min()) < 2 * ROBOT_RADIUS + TOUCH
+            by_static = float(env.scene.clearance(pos.view(1, 1, 2))) < ROBOT_RADIUS + TOUCH
+            ends["static" if by_static or not by_robot else "robot"] += 1
+            ranges = decode_lidar(obs[b, i, :N_RAYS], env.lidar_encoding)
+            speed = "fast" if int(action[b, i, 1]) >= 3 else "slow"
+            crashes[f"{bearing(int(ranges.argmin()))}, {speed}"] += 1
+    total = sum(ends.values())
+    out = {"epochs": total}
+    for k in ("success", "timeout", "static", "robot"):
+        out[k] = 100.0 * ends[k] / max(total, 1)
+    out["collisions"] = dict(crashes.most_common())
+    return out
+
+
+def failure_modes(
+    run: str | Path,
+    map: str = "train",
+    steps: int = 1500,
+    num_envs: int = 32,
+    eps: float = 0.0,
+    lidar_encoding: str | None = None,
+) -> dict:
+    """:func:`count_failures` of a saved run's greedy policy on ``map`` (``num_envs`` rooms,
+    seed 2024); ``lidar_encoding`` overrides the run's (for runs saved without the key)."""
+    cfg, policy = load_policy(run)
+    cfg.env.map, cfg.env.num_envs = map, num_envs
+    cfg.env.lidar_encoding = lidar_encoding or cfg.env.lidar_encoding
+    env = builders.make_env(cfg, train=True, seed=2024)
+    env.reset()
+    return {"run": str(run), "map": map, "eps": eps, **count_failures(env, policy, steps, eps)}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("runs", nargs="+", help="run folders (or ckpt-* folders)")
+    p.add_argument("--map", default="train")
+    p.add_argument("--steps", type=int, default=1500)
+    p.add_argument("--num-envs", type=int, default=32)
+    p.add_argument("--eps", type=float, default=0.0, help="random action per branch (0: greedy)")
+    p.add_argument("--lidar-encoding", choices=LIDAR_ENCODINGS, help="default: the run's")
+    p.add_argument("--json", type=Path, help="also write the results here")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    results = []
+    print(
+        "| run | epochs | success % | timeout % | wall/obstacle coll. % | robot coll. % | collisions by bearing, speed |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for run in args.runs:
+        r = failure_modes(run, args.map, args.steps, args.num_envs, args.eps, args.lidar_encoding)
+        results.append(r)
+        where = ", ".join(f"{k}: {v}" for k, v in r["collisions"].items())
+        print(
+            f"| {Path(run).name} | {r['epochs']} | {r['success']:.1f} | {r['timeout']:.1f} | "
+            f"{r['static']:.1f} | {r['robot']:.1f} | {where} |"
+        )
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()

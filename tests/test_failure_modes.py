@@ -1,0 +1,47 @@
+"""benchmarks/failure_modes.py: epoch ends sorted against scripted crashes whose steps are known."""
+
+import math
+import sys
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictModule
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from failure_modes import bearing, count_failures  # noqa: E402
+
+from torchrl_gdq.envs import MultiRobotNavEnv  # noqa: E402
+
+ROOM = {"name": "empty", "bounds": [0, 0, 3, 3], "starts": [[0.3, 1.5], [1.5, 1.0], [1.5, 2.0]]}
+
+
+def full_speed_ahead(obs: torch.Tensor) -> torch.Tensor:
+    return torch.tensor([2, 4]).expand(*obs.shape[:-1], 2)
+
+
+def test_wall_and_robot_crashes_are_told_apart():
+    """Robot 0 drives into the wall 0.195 m away (1 cm a step): it crashes at steps 20 and 40;
+    robots 1 and 2 drive at each other, 0.79 m apart: they crash at step 40."""
+    env = MultiRobotNavEnv(num_envs=1, n_robots=3, map=ROOM, seed=0, lidar_encoding="inverse")
+    env.place(
+        torch.tensor([[[0.3, 1.5], [1.5, 1.0], [1.5, 2.0]]]),
+        torch.tensor([[math.pi, math.pi / 2, -math.pi / 2]]),
+        torch.tensor([[[2.7, 2.7], [2.7, 0.3], [0.3, 2.7]]]),
+    )
+    policy = TensorDictModule(full_speed_ahead, [("agents", "observation")], [("agents", "action")])
+    out = count_failures(env, policy, steps=45)
+    assert out["epochs"] == 4 and out["success"] == out["timeout"] == 0
+    assert (out["static"], out["robot"]) == (50.0, 50.0)
+    assert out["collisions"] == {"ahead, fast": 4}
+
+
+def test_bearing_of_a_ray():
+    assert [bearing(k) for k in (0, 9, 10, 16, 22, 23, 32)] == [
+        "left",
+        "left",
+        "ahead",
+        "ahead",
+        "ahead",
+        "right",
+        "right",
+    ]
