@@ -129,7 +129,8 @@ def test_chosen_training_defaults_are_pinned():
     assert (a.estimator_output, a.next_value_from) == ("per_agent", "auto")
     assert (r.prioritized, r.alpha, r.beta_start, r.beta_end) == (True, 0.6, 0.4, 1.0)
     assert (o.lr, o.grad_clip, o.lr_schedule, o.updates_per_batch) == (1e-3, 10.0, "constant", 4)
-    assert (e.eps_start, e.eps_end, e.anneal_frames) == (1.0, 0.05, 60_000)
+    assert (e.eps_start, e.eps_end, e.anneal_frames) == (1.0, 0.01, 60_000)
+    assert load_config(overrides=["env=coop_nav"]).exploration.eps_end == 0.05
     assert cfg.env.lidar_encoding == "inverse"
     small = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[8]"])
     env = builders.make_env(small)

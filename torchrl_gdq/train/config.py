@@ -126,7 +126,7 @@ class ExplorationConfig:
     """Linear epsilon schedule, per robot and per branch."""
 
     eps_start: float = 1.0
-    eps_end: float = 0.05
+    eps_end: float = 0.01  # GDQ N=4, 100-180k env steps: 73.3 % against 68.9 % with 0.05 (2 seeds)
     anneal_frames: int = 60_000
 
 
@@ -234,6 +234,7 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
         "frames_per_batch": 256,  # 8 steps of the 32 envs
         "optim.updates_per_batch": 8,  # 1 update per 32 env steps, ~8 replays per transition
         "replay.capacity": 100_000,
+        "exploration.eps_end": 0.05,  # the protocol's calibration
         "exploration.anneal_frames": 60_000,  # epsilon 1 -> 0.05 over the first 40 %
         "total_frames": 150_000,  # 6000 episodes
         "logging.interval_frames": 5_120,
