@@ -39,6 +39,11 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     ),
     "iql-lidar-range": ("IQL, lidar as range / 3.5", "iql", ["env.lidar_encoding=range"]),
     "lidar-log": ("GDQ, lidar as log range", "gdq", ["env.lidar_encoding=log"]),
+    "eps0.05": (
+        "GDQ, eps_end 0.05 (the previous default)",
+        "gdq",
+        ["exploration.eps_end=0.05"],
+    ),
     "joint": ("GDQ, one joint V_G of the team reward (w=1)", "gdq", [JOINT]),
     "joint-w0.5": (
         "GDQ, one joint V_G, half V_G' half V_i' (w=0.5, the previous default)",
