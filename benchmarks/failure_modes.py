@@ -30,9 +30,9 @@ from torchrl_gdq.envs.navigation import (
 from torchrl_gdq.train import builders
 from torchrl_gdq.train.evaluate import load_policy
 
-TOUCH = (
-    0.01  # a robot within radius + 1 cm of an obstacle (or 2 radii + 1 cm of a robot) touched it
-)
+# a robot within radius + 1 cm of an obstacle (or 2 radii + 1 cm of a robot) touched it
+TOUCH = 0.01
+STALL_STEPS = 100  # a timed-out robot that moved < 5 cm in its last 100 steps stalled
 
 
 def bearing(ray: int) -> str:
@@ -55,11 +55,16 @@ def count_failures(
     Returns:
         ``epochs`` and the percentages of ``success``, ``timeout``, ``static`` and ``robot``
         collisions; ``collisions``: counts by ``"<bearing>, fast|slow"`` (fast: linear action
-        0.15 or 0.2 m/s) of the shortest lidar ray before the crash.
+        0.15 or 0.2 m/s) of the shortest lidar ray before the crash; ``stalled``: the % of
+        timeouts whose robot moved less than 5 cm in its last 100 steps; ``stopped``: the %
+        of the timed-out epochs' steps with linear action 0.
     """
     gen = torch.Generator().manual_seed(seed)
     ends = collections.Counter()
     crashes = collections.Counter()
+    past = collections.deque([env.pos.clone()], maxlen=STALL_STEPS + 1)
+    stops = torch.zeros(env.num_envs, env.n_robots)
+    stalled, stopped = [], []
     for _ in range(steps):
         obs = env.obs.clone()
         td = TensorDict({("agents", "observation"): obs}, [env.num_envs])
@@ -68,8 +73,12 @@ def count_failures(
             explore = torch.rand(action.shape, generator=gen) < eps
             action = torch.where(explore, torch.randint(0, 5, action.shape, generator=gen), action)
         info = env.step_raw(action[..., 0], action[..., 1])["info"]
+        stops += action[..., 1] == 0
         for name in ("success", "timeout"):
             ends[name] += int(info[name].sum())
+        for b, i in info["timeout"].squeeze(-1).nonzero().tolist():
+            stalled.append(float((env.pos[b, i] - past[0][b, i]).norm()) < 0.05)
+            stopped.append(float(stops[b, i]) / env.epoch_timeout)
         for b, i in info["collision"].squeeze(-1).nonzero().tolist():
             pos = env.pos[b, i]
             others = (env.pos[b] - pos).norm(dim=-1)
@@ -80,11 +89,15 @@ def count_failures(
             ranges = decode_lidar(obs[b, i, :N_RAYS], env.lidar_encoding)
             speed = "fast" if int(action[b, i, 1]) >= 3 else "slow"
             crashes[f"{bearing(int(ranges.argmin()))}, {speed}"] += 1
+        stops[(info["success"] | info["collision"] | info["timeout"]).squeeze(-1)] = 0
+        past.append(env.pos.clone())
     total = sum(ends.values())
     out = {"epochs": total}
     for k in ("success", "timeout", "static", "robot"):
         out[k] = 100.0 * ends[k] / max(total, 1)
     out["collisions"] = dict(crashes.most_common())
+    out["stalled"] = 100.0 * sum(stalled) / max(len(stalled), 1)
+    out["stopped"] = 100.0 * sum(stopped) / max(len(stopped), 1)
     return out
 
 
@@ -119,16 +132,18 @@ def main() -> None:
     torch.set_num_threads(1)
     results = []
     print(
-        "| run | epochs | success % | timeout % | wall/obstacle coll. % | robot coll. % | collisions by bearing, speed |"
+        "| run | epochs | success % | timeout % | stalled timeouts % | lin=0 in timeouts % "
+        "| wall/obstacle coll. % | robot coll. % | collisions by bearing, speed |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for run in args.runs:
         r = failure_modes(run, args.map, args.steps, args.num_envs, args.eps, args.lidar_encoding)
         results.append(r)
         where = ", ".join(f"{k}: {v}" for k, v in r["collisions"].items())
         print(
             f"| {Path(run).name} | {r['epochs']} | {r['success']:.1f} | {r['timeout']:.1f} | "
-            f"{r['static']:.1f} | {r['robot']:.1f} | {where} |"
+            f"{r['stalled']:.0f} | {r['stopped']:.0f} | {r['static']:.1f} | {r['robot']:.1f} | "
+            f"{where} |"
         )
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))

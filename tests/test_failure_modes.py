@@ -45,3 +45,20 @@ def test_bearing_of_a_ray():
         "right",
         "right",
     ]
+
+
+def test_a_robot_that_stops_times_out_stalled():
+    env = MultiRobotNavEnv(num_envs=1, n_robots=2, map=ROOM, seed=0, epoch_timeout=120)
+    env.place(
+        torch.tensor([[[0.5, 0.5], [2.5, 2.5]]]),
+        torch.tensor([[0.0, 0.0]]),
+        torch.tensor([[[2.5, 0.5], [0.5, 2.5]]]),
+    )
+    stop = TensorDictModule(
+        lambda obs: torch.tensor([0, 0]).expand(*obs.shape[:-1], 2),  # turn right, stand still
+        [("agents", "observation")],
+        [("agents", "action")],
+    )
+    out = count_failures(env, stop, steps=120)
+    assert out["epochs"] == 2 and out["timeout"] == 100.0
+    assert out["stalled"] == out["stopped"] == 100.0
