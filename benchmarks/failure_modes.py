@@ -63,15 +63,16 @@ def count_failures(
     ends = collections.Counter()
     crashes = collections.Counter()
     past = collections.deque([env.pos.clone()], maxlen=STALL_STEPS + 1)
-    stops = torch.zeros(env.num_envs, env.n_robots)
+    stops = torch.zeros(env.num_envs, env.n_robots, device=env.device)
     stalled, stopped = [], []
     for _ in range(steps):
         obs = env.obs.clone()
         td = TensorDict({("agents", "observation"): obs}, [env.num_envs])
         action = policy(td)["agents", "action"]
         if eps > 0:
-            explore = torch.rand(action.shape, generator=gen) < eps
-            action = torch.where(explore, torch.randint(0, 5, action.shape, generator=gen), action)
+            explore = (torch.rand(action.shape, generator=gen) < eps).to(action.device)
+            random = torch.randint(0, 5, action.shape, generator=gen).to(action.device)
+            action = torch.where(explore, random, action)
         info = env.step_raw(action[..., 0], action[..., 1])["info"]
         stops += action[..., 1] == 0
         for name in ("success", "timeout"):

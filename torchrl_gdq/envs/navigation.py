@@ -58,7 +58,22 @@ OBS_DIM = N_RAYS + 2
 STATE_PER_ROBOT = 3 + 2 + OBS_DIM
 COMPILE_MIN_ROBOTS = 2048  # compile_lidar=None compiles the lidar from this many robots (CPU)
 COLLISION_TOLERANCE = 1e-5  # contact within 10 µm counts as a collision (float32 safety)
-LIDAR_ENCODINGS = ("range", "inverse", "log")
+# name -> (clipped ranges -> observation, observation -> ranges); see encode_lidar
+_LIDAR_CODECS = {
+    "range": (lambda r: r.mul_(1.0 / MAX_RANGE), lambda v: v * MAX_RANGE),
+    "inverse": (lambda r: MIN_RANGE / r, lambda v: MIN_RANGE / v),
+    "log": (
+        lambda r: r.div_(MIN_RANGE).log_().div_(math.log(MAX_RANGE / MIN_RANGE)),
+        lambda v: MIN_RANGE * torch.exp(v * math.log(MAX_RANGE / MIN_RANGE)),
+    ),
+}
+LIDAR_ENCODINGS = tuple(_LIDAR_CODECS)
+
+
+def _lidar_codec(encoding: str):
+    if encoding not in _LIDAR_CODECS:
+        raise ValueError(f"lidar encoding {encoding!r} is not one of {LIDAR_ENCODINGS}")
+    return _LIDAR_CODECS[encoding]
 
 
 def encode_lidar(ranges: Tensor, encoding: str = "range") -> Tensor:
@@ -74,14 +89,7 @@ def encode_lidar(ranges: Tensor, encoding: str = "range") -> Tensor:
         >>> encode_lidar(r, "inverse")
         tensor([1.0000, 0.5000, 0.0343, 0.0343])
     """
-    r = ranges.clamp(MIN_RANGE, MAX_RANGE)
-    if encoding == "range":
-        return r / MAX_RANGE
-    if encoding == "inverse":
-        return MIN_RANGE / r
-    if encoding == "log":
-        return torch.log(r / MIN_RANGE) / math.log(MAX_RANGE / MIN_RANGE)
-    raise ValueError(f"lidar encoding {encoding!r} is not one of {LIDAR_ENCODINGS}")
+    return _lidar_codec(encoding)[0](ranges.clamp(MIN_RANGE, MAX_RANGE))
 
 
 def decode_lidar(values: Tensor, encoding: str = "range") -> Tensor:
@@ -92,13 +100,7 @@ def decode_lidar(values: Tensor, encoding: str = "range") -> Tensor:
         >>> torch.allclose(decode_lidar(encode_lidar(r, "log"), "log"), r)
         True
     """
-    if encoding == "range":
-        return values * MAX_RANGE
-    if encoding == "inverse":
-        return MIN_RANGE / values
-    if encoding == "log":
-        return MIN_RANGE * torch.exp(values * math.log(MAX_RANGE / MIN_RANGE))
-    raise ValueError(f"lidar encoding {encoding!r} is not one of {LIDAR_ENCODINGS}")
+    return _lidar_codec(encoding)[1](values)
 
 
 class BranchActionSpec(MultiCategorical):
@@ -179,7 +181,8 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         lidar_noise: standard deviation (m) of Gaussian noise added to the ranges before clipping.
         lidar_encoding: how the observation's 33 lidar entries encode the clipped ranges
             (:func:`encode_lidar`): ``"range"`` (``r / 3.5``, the default), ``"inverse"``
-            (``0.12 / r``, what training uses: it learns much faster) or ``"log"``.
+            (``0.12 / r``, the training config's default ``env.lidar_encoding``; a policy
+            trained on one encoding must be run on the same) or ``"log"``.
         history: if set, also output ``(group, "observation_history")`` ``[B, N, W, 35]`` with the
             robot's last ``W`` observations (oldest first), restarted at each epoch start.
         flat_actions: take ``(group, "action")`` as a flat 25-way index ``ang * 5 + lin`` ``[B, N]``
