@@ -526,6 +526,11 @@ def test_lidar_encodings_carry_the_same_ranges(encoding):
     torch.testing.assert_close(obs[..., 33:], plain[..., 33:])  # the goal part is unchanged
     if encoding == "inverse":
         torch.testing.assert_close(obs[..., :33], 0.12 / ranges)
+    else:  # 0 at 0.12 m, 1 at 3.5 m, 1/2 at their geometric mean
+        mid = math.sqrt(0.12 * 3.5)
+        torch.testing.assert_close(
+            encode_lidar(torch.tensor([0.12, mid, 3.5]), "log"), torch.tensor([0.0, 0.5, 1.0])
+        )
     r = torch.tensor([0.0, 0.12, 0.5, 3.5, 10.0])
     enc = encode_lidar(r, encoding)
     assert (enc >= 0).all() and (enc <= 1).all()
