@@ -2,7 +2,9 @@
 
 Runs a saved run's greedy policy (or, with ``--eps``, the epsilon-greedy one it trained with) on
 a map and sorts every epoch end: success, timeout, a collision with a wall or obstacle, or a
-collision with another robot. For each collision it also records the linear-velocity action of
+collision with another robot. It also splits the epochs by whether the goal was in sight: whether
+the robot's body could drive straight from the epoch's start to its goal without touching an
+obstacle (other robots aside), or had to go around one. For each collision it also records the linear-velocity action of
 the crashing step and the bearing of the shortest lidar ray just before it (left, ahead,
 right), which tells head-on crashes from side swipes. Usage::
 
@@ -33,6 +35,15 @@ from torchrl_gdq.train.evaluate import load_policy
 # a robot within radius + 1 cm of an obstacle (or 2 radii + 1 cm of a robot) touched it
 TOUCH = 0.01
 STALL_STEPS = 100  # a timed-out robot that moved < 5 cm in its last 100 steps stalled
+PATH_SAMPLES = 64  # points along a start-goal line checked for the goal being in sight
+
+
+def goal_in_sight(env: MultiRobotNavEnv, start: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+    """``[P]`` bool: a robot's body fits all along the straight line from ``start`` to ``goal``
+    (``[P, 2]``): the walls and obstacles (not the robots) keep ``ROBOT_RADIUS`` from it."""
+    t = torch.linspace(0, 1, PATH_SAMPLES, device=start.device).view(1, -1, 1)
+    points = start.unsqueeze(1) + t * (goal - start).unsqueeze(1)  # [P, S, 2]
+    return (env.scene.clearance(points) >= ROBOT_RADIUS).all(-1)
 
 
 def bearing(ray: int) -> str:
@@ -48,35 +59,46 @@ def count_failures(
 
     Args:
         env: a navigation env (already reset or placed).
-        policy: reads ``("agents", "observation")`` ``[B, N, 35]``, writes ``("agents", "action")``
-            ``[B, N, 2]``.
-        eps: probability of a uniformly random action per branch.
+        policy: reads ``("agents", "observation")`` ``[B, N, 35]`` (or the env's
+            ``("agents", "observation_history")``), writes ``("agents", "action")`` ``[B, N, 2]``.
+        eps: probability of a uniformly random action per branch (per joint action with the
+            env's ``flat_actions``).
 
     Returns:
         ``epochs`` and the percentages of ``success``, ``timeout``, ``static`` and ``robot``
-        collisions; ``collisions``: counts by ``"<bearing>, fast|slow"`` (fast: linear action
-        0.15 or 0.2 m/s) of the shortest lidar ray before the crash; ``stalled``: the % of
+        collisions; ``in_sight`` and ``behind``: the same for the epochs whose goal was (not)
+        in sight from their start (:func:`goal_in_sight`); ``collisions``: counts by
+        ``"<bearing>, fast|slow"`` (fast: linear action 0.15 or 0.2 m/s) of the shortest lidar
+        ray before the crash; ``stalled``: the % of
         timeouts whose robot moved less than 5 cm in its last 100 steps; ``stopped``: the %
         of the timed-out epochs' steps with linear action 0.
     """
     gen = torch.Generator().manual_seed(seed)
-    ends = collections.Counter()
+    choices = 25 if env.flat_actions else 5
+    by_sight = {True: collections.Counter(), False: collections.Counter()}
     crashes = collections.Counter()
     past = collections.deque([env.pos.clone()], maxlen=STALL_STEPS + 1)
     stops = torch.zeros(env.num_envs, env.n_robots, device=env.device)
     stalled, stopped = [], []
     for _ in range(steps):
         obs = env.obs.clone()
+        start, goal = env.epoch_start[..., :2].clone(), env.goal.clone()
         td = TensorDict({("agents", "observation"): obs}, [env.num_envs])
+        if env.hist is not None:  # a windowed (stacked or recurrent) policy reads the history
+            td["agents", "observation_history"] = env.hist.clone()
         action = policy(td)["agents", "action"]
         if eps > 0:
             explore = (torch.rand(action.shape, generator=gen) < eps).to(action.device)
-            random = torch.randint(0, 5, action.shape, generator=gen).to(action.device)
+            random = torch.randint(0, choices, action.shape, generator=gen).to(action.device)
             action = torch.where(explore, random, action)
-        info = env.step_raw(action[..., 0], action[..., 1])["info"]
-        stops += action[..., 1] == 0
+        ang, lin = env._decode(action)
+        info = env.step_raw(ang, lin)["info"]
+        stops += lin == 0
+        ended = (info["success"] | info["collision"] | info["timeout"]).squeeze(-1)
+        outcome = {}
         for name in ("success", "timeout"):
-            ends[name] += int(info[name].sum())
+            for b, i in info[name].squeeze(-1).nonzero().tolist():
+                outcome[b, i] = name
         for b, i in info["timeout"].squeeze(-1).nonzero().tolist():
             stalled.append(float((env.pos[b, i] - past[0][b, i]).norm()) < 0.05)
             stopped.append(float(stops[b, i]) / env.epoch_timeout)
@@ -86,20 +108,32 @@ def count_failures(
             others[i] = float("inf")
             by_robot = float(others.min()) < 2 * ROBOT_RADIUS + TOUCH
             by_static = float(env.scene.clearance(pos.view(1, 1, 2))) < ROBOT_RADIUS + TOUCH
-            ends["static" if by_static or not by_robot else "robot"] += 1
+            outcome[b, i] = "static" if by_static or not by_robot else "robot"
             ranges = decode_lidar(obs[b, i, :N_RAYS], env.lidar_encoding)
-            speed = "fast" if int(action[b, i, 1]) >= 3 else "slow"
+            speed = "fast" if int(lin[b, i]) >= 3 else "slow"
             crashes[f"{bearing(int(ranges.argmin()))}, {speed}"] += 1
-        stops[(info["success"] | info["collision"] | info["timeout"]).squeeze(-1)] = 0
+        if outcome:
+            b, i = torch.tensor(list(outcome), device=env.device).unbind(-1)
+            sight = goal_in_sight(env, start[b, i], goal[b, i]).tolist()
+            for key, seen in zip(outcome, sight, strict=True):
+                by_sight[seen][outcome[key]] += 1
+        stops[ended] = 0
         past.append(env.pos.clone())
-    total = sum(ends.values())
-    out = {"epochs": total}
-    for k in ("success", "timeout", "static", "robot"):
-        out[k] = 100.0 * ends[k] / max(total, 1)
+    out = _shares(by_sight[True] + by_sight[False])
+    out["in_sight"], out["behind"] = _shares(by_sight[True]), _shares(by_sight[False])
     out["collisions"] = dict(crashes.most_common())
     out["stalled"] = 100.0 * sum(stalled) / max(len(stalled), 1)
     out["stopped"] = 100.0 * sum(stopped) / max(len(stopped), 1)
     return out
+
+
+def _shares(ends: collections.Counter) -> dict:
+    """``epochs`` and the % of each way an epoch ends."""
+    total = sum(ends.values())
+    return {
+        "epochs": total,
+        **{k: 100.0 * ends[k] / max(total, 1) for k in ("success", "timeout", "static", "robot")},
+    }
 
 
 def failure_modes(
@@ -134,9 +168,10 @@ def main() -> None:
     results = []
     print(
         "| run | epochs | success % | timeout % | stalled timeouts % | lin=0 in timeouts % "
-        "| wall/obstacle coll. % | robot coll. % | collisions by bearing, speed |"
+        "| wall/obstacle coll. % | robot coll. % | goal in sight: epochs, success % "
+        "| goal behind an obstacle: epochs, success %, timeout % | collisions by bearing, speed |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for run in args.runs:
         r = failure_modes(run, args.map, args.steps, args.num_envs, args.eps, args.lidar_encoding)
         results.append(r)
@@ -144,6 +179,8 @@ def main() -> None:
         print(
             f"| {Path(run).name} | {r['epochs']} | {r['success']:.1f} | {r['timeout']:.1f} | "
             f"{r['stalled']:.0f} | {r['stopped']:.0f} | {r['static']:.1f} | {r['robot']:.1f} | "
+            f"{r['in_sight']['epochs']}, {r['in_sight']['success']:.1f} | "
+            f"{r['behind']['epochs']}, {r['behind']['success']:.1f}, {r['behind']['timeout']:.1f} | "
             f"{where} |"
         )
     if args.json:

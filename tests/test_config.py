@@ -48,6 +48,7 @@ def test_overrides_and_section_shorthand():
         ("replay.batch_size=300000", "replay.batch_size=300000 is larger than replay.capacity"),
         ("algo.gamma=1.2", "algo.gamma=1.2 is not allowed"),
         ("model.core=lstm", "needs env.history >= 1"),
+        ("model.core=stack", "model.core='stack' needs env.history >= 2 (got 0)"),
         ("frames_per_batch=100", "not a multiple of env.num_envs=16"),
         ("algo.agent_target=maybe", "algo.agent_target='maybe' has the wrong type"),
         ("logging.backends=[csv, mlflow]", "logging.backends"),

@@ -199,6 +199,41 @@ def test_stacked_forward_equals_torchrls_vmap(num_cells, head_cells, batch):
         torch.testing.assert_close(a, b)
 
 
+@pytest.mark.parametrize("share_params", [False, True])
+def test_stacked_window_is_an_mlp_over_the_flattened_frames(share_params):
+    """``frames=W`` reads ``[*B, N, W, F]`` as one ``W * F`` input: the same numbers as a
+    ``frames=1`` net of ``W * F`` inputs with the same parameters, and every frame (the oldest
+    too) reaches the output and the first layer's gradient."""
+    torch.manual_seed(0)
+    kwargs = dict(num_cells=(16,), activation_class=nn.ReLU, head_cells=(8,))
+    stacked = MultiAgentDuelingNet(5, 3, 2, 4, frames=3, share_params=share_params, **kwargs)
+    flat = MultiAgentDuelingNet(15, 3, 2, 4, share_params=share_params, **kwargs)
+    flat.params.update_(stacked.params)
+    window = torch.randn(7, 3, 3, 5, requires_grad=True)
+    for a, b in zip(stacked(window), flat(window.flatten(-2)), strict=True):
+        torch.testing.assert_close(a, b)
+    grad = torch.autograd.grad(stacked(window)[2].sum(), window)[0]
+    assert (grad[:, :, 0].abs().sum(-1) > 0).all()  # the oldest frame matters for every agent
+    first = stacked.params["body", "0", "weight"]
+    (g,) = torch.autograd.grad(stacked(window)[0].sum(), first)
+    assert g.shape[-1] == 15 and (g[..., :5].abs().sum() > 0)
+    assert DuelingQModule(stacked).in_keys == [("agents", "observation_history")]
+
+
+def test_stacked_window_shape_and_arguments_are_checked():
+    net = MultiAgentDuelingNet(5, 3, 2, 4, frames=3)
+    with pytest.raises(ValueError, match=r"\[\*B, N, W, F\] with N=3, W=3, F=5.*\(7, 3, 5\)"):
+        net(torch.randn(7, 3, 5))
+    with pytest.raises(ValueError, match=r"W=3.*\(7, 3, 2, 5\)"):
+        net(torch.randn(7, 3, 2, 5))
+    with pytest.raises(ValueError, match=r"N=3.*\(7, 2, 3, 5\)"):
+        net(torch.randn(7, 2, 3, 5))
+    with pytest.raises(ValueError, match="frames=2 stacks a window for an MLP core"):
+        MultiAgentDuelingNet(5, 3, 2, 4, frames=2, lstm_hidden_size=8)
+    with pytest.raises(ValueError, match="frames must be a positive int, got 0"):
+        MultiAgentDuelingNet(5, 3, 2, 4, frames=0)
+
+
 def test_bad_observation_shape_is_named():
     with pytest.raises(ValueError, match=r"\[\*B, N, F\] with N=3, F=35.*\(5, 2, 35\)"):
         MultiAgentDuelingNet(35, 3, 2, 5)(torch.randn(5, 2, 35))

@@ -109,7 +109,7 @@ def test_key_layout():
     # the flat action variant
     flat = MultiRobotNavEnv(num_envs=B, n_robots=N, seed=0, flat_actions=True)
     a = flat.rand_action(flat.reset())["agents", "action"]
-    assert a.dtype == torch.int64 and a.shape == (B, N)
+    assert a.dtype == torch.int64 and a.shape == (B, N, 1) and int(a.max()) < 25
 
 
 def test_goal_heading_observation():
@@ -468,11 +468,14 @@ def test_flat_actions_match_branches_and_validate():
     for _ in range(30):
         act2 = torch.randint(0, 5, (3, 2, 2), generator=gen)
         ta["agents", "action"] = act2
-        tf["agents", "action"] = act2[..., 0] * 5 + act2[..., 1]
+        tf["agents", "action"] = (act2[..., 0] * 5 + act2[..., 1]).unsqueeze(-1)
         ta, tf = a.step_and_maybe_reset(ta)[1], f.step_and_maybe_reset(tf)[1]
         assert torch.equal(ta["agents", "pose"], tf["agents", "pose"])
-    tf["agents", "action"] = torch.full((3, 2), 25)
+    tf["agents", "action"] = torch.full((3, 2, 1), 25)
     with pytest.raises(ValueError, match=r"= 25 is out of range: expected an integer in \[0, 25\)"):
+        f.step(tf)
+    tf["agents", "action"] = torch.zeros(3, 2, dtype=torch.int64)
+    with pytest.raises(ValueError, match=r"shape \(3, 2\), expected \(3, 2, 1\) \(a flat index"):
         f.step(tf)
 
 

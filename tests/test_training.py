@@ -64,6 +64,33 @@ def test_tiny_run_every_algorithm(tmp_path, algo, task):
     assert all(math.isfinite(v) for k, v in trainer.history[-1].items() if k.startswith("loss/"))
 
 
+@pytest.mark.parametrize("core", ["stack", "lstm"])
+def test_tiny_run_windowed_cores(tmp_path, core):
+    """The cores that read a window train end to end on ``("agents", "observation_history")``,
+    which the replay stores at ``s`` and ``s'``."""
+    trainer = Trainer(_cfg(*NAV, "algo=gdq", f"model.core={core}", "env.history=3"), tmp_path)
+    assert trainer.qnet.in_keys == [("agents", "observation_history")]
+    before = [p.detach().clone() for p in trainer.qnet.parameters()]
+    trainer.train()
+    sample = trainer.buffer[:4]
+    assert sample["agents", "observation_history"].shape == (4, 2, 3, 35)
+    assert sample["next", "agents", "observation_history"].shape == (4, 2, 3, 35)
+    after = list(trainer.qnet.parameters())
+    assert all(not torch.equal(a, b) for a, b in zip(after, before, strict=True))
+
+
+@pytest.mark.parametrize("algo", ["gdq", "qmix"])
+def test_tiny_run_flat_actions(tmp_path, algo):
+    """``env.flat_actions``: one head of 25 joint actions (D = 1, K = 25) end to end."""
+    trainer = Trainer(_cfg(*NAV, f"algo={algo}", "env.flat_actions=true"), tmp_path)
+    net = trainer.qnet.module
+    assert (net.action_branches, net.action_choices) == (1, 25)
+    trainer.train()
+    action = trainer.buffer[:8]["agents", "action"]
+    assert action.shape == (8, 2, 1) and int(action.max()) < 25
+    assert all(math.isfinite(v) for k, v in trainer.history[-1].items() if k.startswith("loss/"))
+
+
 def _weights(trainer: Trainer) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in trainer.loss_module.state_dict().items()}
 

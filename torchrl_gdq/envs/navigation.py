@@ -185,8 +185,8 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
             trained on one encoding must be run on the same) or ``"log"``.
         history: if set, also output ``(group, "observation_history")`` ``[B, N, W, 35]`` with the
             robot's last ``W`` observations (oldest first), restarted at each epoch start.
-        flat_actions: take ``(group, "action")`` as a flat 25-way index ``ang * 5 + lin`` ``[B, N]``
-            instead of two branches ``[B, N, 2]``.
+        flat_actions: take ``(group, "action")`` as one branch of 25 joint choices, the flat
+            index ``ang * 5 + lin`` ``[B, N, 1]``, instead of two branches ``[B, N, 2]``.
         group: name of the agent group.
         goal_distance: goals are drawn ``goal_distance[0]``-``goal_distance[1]`` m from the robot.
         goal_spacing: minimum distance between the goals of one room.
@@ -372,7 +372,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
             device=dev,
         )
         if self.flat_actions:
-            action = Categorical(25, shape=(B, N), dtype=torch.int64, device=dev)
+            action = BranchActionSpec([25], shape=(B, N, 1), dtype=torch.int64, device=dev)
         else:
             action = BranchActionSpec([5, 5], shape=(B, N, 2), dtype=torch.int64, device=dev)
         self.action_spec = Composite(
@@ -734,7 +734,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
                 f"{key} must be int64 branch indices, got dtype {action.dtype} (expected torch.int64; "
                 "nothing is rounded or clipped)"
             )
-        expected = (B, N) if self.flat_actions else (B, N, 2)
+        expected = (B, N, 1) if self.flat_actions else (B, N, 2)
         if tuple(action.shape) != expected:
             what = (
                 "a flat index a = ang * 5 + lin"
@@ -751,7 +751,8 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
                     f"{key}{list(where)} = {int(action[where])} is out of range: expected an integer in [0, {high})"
                 )
         if self.flat_actions:
-            return torch.div(action, 5, rounding_mode="floor"), action % 5
+            flat = action[..., 0]
+            return torch.div(flat, 5, rounding_mode="floor"), flat % 5
         return action[..., 0], action[..., 1]
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -1,4 +1,4 @@
-"""Multi-agent, action-branching dueling Q-networks (MLP or recurrent core)."""
+"""Multi-agent, action-branching dueling Q-networks (MLP, stacked-window MLP or recurrent core)."""
 
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ class _GroupedLinear(nn.Module):
         nn.init.uniform_(self.bias, -bound, bound)
 
     def extra_repr(self) -> str:
-        groups, n_in, n_out = self.weight.shape
+        groups, n_in, n_out = self.weight.shape[-3:]  # [N, G, in, out] when stacked per agent
         return f"groups={groups}, in_features={n_in}, out_features={n_out}, shared_input={self.shared_input}"
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -117,8 +117,8 @@ class _DuelingAgentNet(nn.Module):
 class MultiAgentDuelingNet(MultiAgentNetBase):
     """Multi-agent, action-branching dueling Q-network, vmapped over agents like ``MultiAgentMLP``.
 
-    Each agent ``i`` has a core (an MLP, optionally followed by an LSTM read at the newest
-    step) and ``1 + D`` streams: a state value ``V_i`` and ``D`` advantage branches of ``K``
+    Each agent ``i`` has a core (an MLP, optionally over a flattened window of its recent
+    observations, or followed by an LSTM read at the newest step) and ``1 + D`` streams: a state value ``V_i`` and ``D`` advantage branches of ``K``
     choices each, combined as ``Q_i^d = V_i + A_i^d - mean_a A_i^d`` (Wang et al., 2016;
     Tavakoli et al., 2018). Agents have independent parameters unless ``share_params=True``.
 
@@ -134,6 +134,9 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
         activation_class: the core's activation. Defaults to ``nn.Tanh``.
         lstm_hidden_size: if given, an LSTM of that size follows the core and the input is a
             window of observations ``[*B, N, W, F]`` (oldest first). Defaults to ``None``.
+        frames: with no LSTM, ``frames > 1`` makes the input a window ``[*B, N, W, F]`` of
+            ``W = frames`` observations, flattened to ``W * F`` features before the core (frame
+            stacking: a memory as cheap as a wider first layer). Defaults to ``1``.
         head_cells: hidden widths of each stream (its own weights per stream). Defaults to ``()``.
         head_activation_class: the streams' activation. Defaults to ``nn.ReLU``.
         device: where the parameters live.
@@ -142,7 +145,8 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
     ``num_cells=(128,), activation_class=nn.ReLU, lstm_hidden_size=64, head_cells=(64,)``.
 
     Shapes:
-        ``forward(observation)`` takes ``[*B, N, F]`` (or ``[*B, N, W, F]`` with an LSTM) and
+        ``forward(observation)`` takes ``[*B, N, F]`` (``[*B, N, W, F]`` with an LSTM or
+        ``frames > 1``) and
         returns ``(state_value [*B, N, 1], advantage [*B, N, D, K], action_value [*B, N, D, K])``.
 
     Examples:
@@ -155,6 +159,9 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
         >>> rnn = MultiAgentDuelingNet(35, 3, 2, 5, num_cells=(128,), activation_class=nn.ReLU,
         ...                            lstm_hidden_size=64, head_cells=(64,))
         >>> rnn(torch.randn(8, 3, 4, 35))[1].shape
+        torch.Size([8, 3, 2, 5])
+        >>> stacked = MultiAgentDuelingNet(35, 3, 2, 5, frames=4)
+        >>> stacked(torch.randn(8, 3, 4, 35))[1].shape
         torch.Size([8, 3, 2, 5])
     """
 
@@ -171,6 +178,7 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
         lstm_hidden_size: int | None = None,
         head_cells: Sequence[int] = (),
         head_activation_class: type[nn.Module] = nn.ReLU,
+        frames: int = 1,
         device: DEVICE_TYPING | None = None,
     ):
         for name, value in (
@@ -179,6 +187,7 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
             ("action_branches", action_branches),
             ("action_choices", action_choices),
             ("lstm_hidden_size", 1 if lstm_hidden_size is None else lstm_hidden_size),
+            ("frames", frames),
             *((f"num_cells[{i}]", c) for i, c in enumerate(num_cells)),
             *((f"head_cells[{i}]", c) for i, c in enumerate(head_cells)),
         ):
@@ -188,6 +197,12 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
         self.action_branches = action_branches
         self.action_choices = action_choices
         self.lstm_hidden_size = lstm_hidden_size
+        if frames > 1 and lstm_hidden_size is not None:
+            raise ValueError(
+                f"frames={frames} stacks a window for an MLP core; an LSTM core "
+                f"(lstm_hidden_size={lstm_hidden_size}) reads its window step by step: expected frames=1"
+            )
+        self.frames = frames
         self._net_kwargs = dict(
             num_cells=tuple(num_cells),
             activation_class=activation_class,
@@ -208,9 +223,14 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
         """Whether the core has an LSTM (and the input is an observation window)."""
         return self.lstm_hidden_size is not None
 
+    @property
+    def windowed(self) -> bool:
+        """Whether the input is a window of observations ``[*B, N, W, F]``."""
+        return self.recurrent or self.frames > 1
+
     def _build_single_net(self, *, device, **kwargs) -> nn.Module:
         return _DuelingAgentNet(
-            self.n_agent_inputs,
+            self.n_agent_inputs * self.frames,
             self.action_branches,
             self.action_choices,
             device=device,
@@ -218,21 +238,31 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
         )
 
     def _pre_forward_check(self, inputs: torch.Tensor) -> torch.Tensor:
-        expected = "[*B, N, W, F]" if self.recurrent else "[*B, N, F]"
+        # A stacked window arrives here flattened, as [*B, N, W * F].
         agent_dim = -3 if self.recurrent else -2
         if (
             inputs.ndim < -agent_dim
             or inputs.shape[agent_dim] != self.n_agents
-            or inputs.shape[-1] != self.n_agent_inputs
+            or inputs.shape[-1] != self.n_agent_inputs * (1 if self.recurrent else self.frames)
         ):
-            raise ValueError(
-                f"{type(self).__name__} expected an observation of shape {expected} with "
-                f"N={self.n_agents}, F={self.n_agent_inputs}, got {tuple(inputs.shape)}."
-            )
+            raise ValueError(self._shape_error(inputs))
         return inputs
+
+    def _shape_error(self, inputs: torch.Tensor) -> str:
+        expected = "[*B, N, W, F]" if self.windowed else "[*B, N, F]"
+        window = f", W={self.frames}" if self.frames > 1 else ""
+        return (
+            f"{type(self).__name__} expected an observation of shape {expected} with "
+            f"N={self.n_agents}{window}, F={self.n_agent_inputs}, got {tuple(inputs.shape)}."
+        )
 
     def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(V [*B, N, 1], A [*B, N, D, K], Q [*B, N, D, K])`` from ``[*B, N, F]`` (``[*B, N, W, F]``)."""
+        if self.frames > 1:
+            expected = (self.n_agents, self.frames, self.n_agent_inputs)
+            if observation.ndim < 3 or observation.shape[-3:] != expected:
+                raise ValueError(self._shape_error(observation))
+            observation = observation.flatten(-2)  # [*B, N, W * F], oldest first
         if self.share_params or self.recurrent:
             out = super().forward(observation)
         else:
@@ -291,7 +321,8 @@ def _stacked_grouped(x: torch.Tensor, p, shared_input: bool) -> torch.Tensor:
 class DuelingQModule(TensorDictModule):
     """:class:`MultiAgentDuelingNet` as a TensorDict module with the keys of ``docs/keys.md``.
 
-    Reads ``(group, "observation")`` (``(group, "observation_history")`` for a recurrent net)
+    Reads ``(group, "observation")`` (``(group, "observation_history")`` for a net that reads a
+    window: recurrent or stacked)
     and writes ``(group, "state_value")`` ``[*B, N, 1]``, ``(group, "advantage")`` and
     ``(group, "action_value")`` ``[*B, N, D, K]``. Use it as the first module of a
     ``TensorDictSequential`` policy and as the ``agent_network`` of the losses.
@@ -319,8 +350,8 @@ class DuelingQModule(TensorDictModule):
         observation_key: NestedKey | None = None,
     ):
         if observation_key is None:
-            recurrent = getattr(net, "recurrent", False)
-            observation_key = (group, "observation_history" if recurrent else "observation")
+            windowed = getattr(net, "windowed", False)
+            observation_key = (group, "observation_history" if windowed else "observation")
         super().__init__(
             net,
             in_keys=[observation_key],

@@ -94,6 +94,7 @@ def make_env(
             history=e.history or None,
             lidar_noise=e.lidar_noise,
             lidar_encoding=e.lidar_encoding,
+            flat_actions=e.flat_actions,
             seed=seed,
             device=cfg.device,
         )
@@ -133,7 +134,8 @@ def obs_keys(cfg: TrainConfig, env: EnvBase) -> list:
         >>> obs_keys(load_config(overrides=["algo=qmix"]), env)
         [('agents', 'observation'), 'state']
     """
-    keys: list = [(GROUP, "observation_history" if cfg.model.core == "lstm" else "observation")]
+    windowed = cfg.model.core in ("lstm", "stack")
+    keys: list = [(GROUP, "observation_history" if windowed else "observation")]
     if cfg.algo.name == "qmix":
         keys.append("state")
     return keys
@@ -143,8 +145,9 @@ def make_qnet(cfg: TrainConfig, env: EnvBase) -> DuelingQModule:
     """The robots' :class:`~torchrl_gdq.modules.DuelingQModule` from ``cfg.model`` and the env's specs.
 
     ``F``, ``D`` and ``K`` come from the env's observation and action specs; the core is an MLP
-    of ``model.num_cells`` (or, with ``model.core=lstm``, one ReLU layer then an LSTM of 64 over
-    ``("agents", "observation_history")``), each stream one hidden layer of
+    of ``model.num_cells`` (with ``model.core=stack``, over the ``env.history`` observations of
+    ``("agents", "observation_history")`` side by side; with ``model.core=lstm``, one ReLU layer
+    then an LSTM of 64 over that window), each stream one hidden layer of
     ``model.stream_cells``.
 
     Examples:
@@ -169,6 +172,7 @@ def make_qnet(cfg: TrainConfig, env: EnvBase) -> DuelingQModule:
         activation_class=_ACTIVATIONS[m.activation],
         lstm_hidden_size=64 if m.core == "lstm" else None,
         head_cells=(m.stream_cells,) if m.stream_cells else (),
+        frames=cfg.env.history if m.core == "stack" else 1,
         device=cfg.device,
     )
     return DuelingQModule(net, group=GROUP)

@@ -58,6 +58,9 @@ class EnvConfig:
     lidar_noise: float = 0.0
     # 0.12 / range: GDQ N=4 72-73 % at 150k env steps (2 seeds) against 59 % with range / 3.5
     lidar_encoding: Literal["range", "inverse", "log"] = "inverse"
+    flat_actions: bool = (
+        False  # navigation: one head of 25 joint actions instead of 2 branches of 5
+    )
     backend: Literal["vmas", "pettingzoo"] = "vmas"  # coop_nav only
     max_steps: int = 25  # coop_nav episode length
 
@@ -66,7 +69,7 @@ class EnvConfig:
 class ModelConfig:
     """The robots' dueling, action-branching Q-network."""
 
-    core: Literal["mlp", "lstm"] = "mlp"
+    core: Literal["mlp", "stack", "lstm"] = "mlp"  # stack: an MLP over the last env.history obs
     num_cells: tuple[int, ...] = (128, 128)  # MLP core hidden layers
     activation: Literal["relu", "tanh", "elu"] = "relu"
     stream_cells: int = 64  # hidden layer of each V / A stream (0: linear heads)
@@ -320,6 +323,11 @@ def _check_ranges(cfg: TrainConfig) -> None:
             f"model.core='lstm' needs env.history >= 1 (got {cfg.env.history}): "
             "the recurrent core reads a window of recent observations"
         )
+    if cfg.model.core == "stack" and cfg.env.history < 2:
+        raise ConfigError(
+            f"model.core='stack' needs env.history >= 2 (got {cfg.env.history}): "
+            "the stacked core reads the last env.history observations side by side"
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -446,7 +454,7 @@ def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ())
 
 # Keys added after runs had been saved without them -> the value those runs trained with.
 ADDED_KEYS: dict[str, dict[str, Any]] = {
-    "env": {"lidar_encoding": "range"},
+    "env": {"lidar_encoding": "range", "flat_actions": False},
     "algo": {"estimator_output": "joint"},
 }
 
@@ -485,7 +493,7 @@ def load_config(
         >>> load_config(overrides=["env.robots=2"])
         Traceback (most recent call last):
         ...
-        torchrl_gdq.train.config.ConfigError: unknown config key 'env.robots': 'robots' is not in env (expected one of ['backend', 'epoch_timeout', 'history', 'horizon', 'lidar_encoding', 'lidar_noise', 'map', 'max_steps', 'n_robots', 'name', 'num_envs'])
+        torchrl_gdq.train.config.ConfigError: unknown config key 'env.robots': 'robots' is not in env (expected one of ['backend', 'epoch_timeout', 'flat_actions', 'history', 'horizon', 'lidar_encoding', 'lidar_noise', 'map', 'max_steps', 'n_robots', 'name', 'num_envs'])
     """
     data: dict[str, Any] = {}
     if path is not None:
