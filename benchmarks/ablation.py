@@ -44,6 +44,18 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
         "gdq",
         ["exploration.eps_end=0.05"],
     ),
+    "stack3": (
+        "GDQ, MLP over the last 3 observations",
+        "gdq",
+        ["model.core=stack", "env.history=3"],
+    ),
+    "stack8": (
+        "GDQ, MLP over the last 8 observations",
+        "gdq",
+        ["model.core=stack", "env.history=8"],
+    ),
+    "flat-actions": ("GDQ, one head of 25 joint actions", "gdq", ["env.flat_actions=true"]),
+    "gamma0.995": ("GDQ, gamma 0.995", "gdq", ["algo.gamma=0.995"]),
     "joint": ("GDQ, one joint V_G of the team reward (w=1)", "gdq", [JOINT]),
     "joint-w0.5": (
         "GDQ, one joint V_G, half V_G' half V_i' (w=0.5, the previous default)",

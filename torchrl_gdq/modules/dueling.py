@@ -118,9 +118,10 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
     """Multi-agent, action-branching dueling Q-network, vmapped over agents like ``MultiAgentMLP``.
 
     Each agent ``i`` has a core (an MLP, optionally over a flattened window of its recent
-    observations, or followed by an LSTM read at the newest step) and ``1 + D`` streams: a state value ``V_i`` and ``D`` advantage branches of ``K``
-    choices each, combined as ``Q_i^d = V_i + A_i^d - mean_a A_i^d`` (Wang et al., 2016;
-    Tavakoli et al., 2018). Agents have independent parameters unless ``share_params=True``.
+    observations, or followed by an LSTM read at the newest step) and ``1 + D`` streams: a
+    state value ``V_i`` and ``D`` advantage branches of ``K`` choices each, combined as
+    ``Q_i^d = V_i + A_i^d - mean_a A_i^d`` (Wang et al., 2016; Tavakoli et al., 2018). Agents
+    have independent parameters unless ``share_params=True``.
 
     Args:
         n_agent_inputs: observation features per agent ``F``.
@@ -146,8 +147,8 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
 
     Shapes:
         ``forward(observation)`` takes ``[*B, N, F]`` (``[*B, N, W, F]`` with an LSTM or
-        ``frames > 1``) and
-        returns ``(state_value [*B, N, 1], advantage [*B, N, D, K], action_value [*B, N, D, K])``.
+        ``frames > 1``) and returns ``(state_value [*B, N, 1], advantage [*B, N, D, K],
+        action_value [*B, N, D, K])``.
 
     Examples:
         >>> net = MultiAgentDuelingNet(35, n_agents=3, action_branches=2, action_choices=5)
