@@ -32,6 +32,11 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     "iql": ("IQL (independent dueling DDQN)", "iql", []),
     "vdn": ("VDN", "vdn", []),
     "qmix": ("QMIX", "qmix", []),
+    "qmix-survival": (
+        "QMIX, bootstrap scaled by the surviving share",
+        "qmix",
+        ["algo.mixer_termination=survival"],
+    ),
     "lidar-range": (
         "GDQ, lidar as range / 3.5 (the previous default)",
         "gdq",

@@ -88,8 +88,9 @@ def _qmix_by_hand(params, u: list[float], state: list[float]) -> float:
 
 @pytest.mark.parametrize("mixer", ["vdn", "qmix"])
 @pytest.mark.parametrize("D, team_reward, steps", [(1, "sum", None), (2, "mean", [[3], [2], [1]])])
+@pytest.mark.parametrize("termination", ["agents", "survival"])
 def test_mixer_losses_match_hand_computation(
-    mixer, D, team_reward, steps, stub_qnet, make_batch, hand
+    mixer, D, team_reward, steps, termination, stub_qnet, make_batch, hand
 ):
     torch.manual_seed(0)
     data = make_batch(
@@ -113,7 +114,9 @@ def test_mixer_losses_match_hand_computation(
             in_keys=[LOCAL, "state"],
             out_keys=["chosen_action_value"],
         )
-    loss = BranchingMixerDQNLoss(stub_qnet(D, K), net, gamma=GAMMA, team_reward=team_reward)
+    loss = BranchingMixerDQNLoss(
+        stub_qnet(D, K), net, gamma=GAMMA, team_reward=team_reward, termination=termination
+    )
     target = _set_stub_target(loss, D)
     with torch.no_grad():  # a target mixer different from the online one
         for p in loss.target_mixer_network_params.values(True, True):
@@ -131,7 +134,9 @@ def test_mixer_losses_match_hand_computation(
         u_next = [alive[b][i] * (a["v_next"] + a["adv_next"]) for i, a in enumerate(row)]
         next_tot = mix(loss.target_mixer_network_params, u_next, next_states[b])
         R = sum(G[b]) if team_reward == "sum" else sum(G[b]) / N
-        y = R + disc[b] * max(alive[b]) * next_tot  # no bootstrap once every agent terminated
+        # "agents": no bootstrap once every agent terminated; "survival": the surviving share
+        scale = max(alive[b]) if termination == "agents" else sum(alive[b]) / N
+        y = R + disc[b] * scale * next_tot
         losses.append((y - q_tot) ** 2)
         prio.append([abs(y - q_tot)])
     out = loss(data)
@@ -198,6 +203,8 @@ def test_baseline_switches_are_checked():
     )
     with pytest.raises(ValueError, match="team_reward"):
         BranchingMixerDQNLoss(_real_net(), vdn, team_reward="max")
+    with pytest.raises(ValueError, match="termination"):
+        BranchingMixerDQNLoss(_real_net(), vdn, termination="all")
     with pytest.raises(TypeError, match="mixer_network"):
         BranchingMixerDQNLoss(_real_net(), VDNMixer(3, device="cpu"))
     with pytest.raises(TypeError, match="agent_network"):

@@ -20,6 +20,8 @@ from torchrl_gdq.objectives.common import (
     team_reduce,
 )
 
+MIXER_TERMINATIONS = ("agents", "survival")
+
 
 class BranchingMixerDQNLoss(BranchingQLossBase):
     """VDN / QMIX baselines on branching dueling agents (torchrl's ``VDNMixer`` / ``QMixer``).
@@ -36,6 +38,10 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
     agent terminated (``alive = max_i (1 - term_i) = 0``) nothing is bootstrapped, so that a
     mixer with a state-dependent bias (QMIX) cannot bootstrap past the end of every robot.
     ``R`` is the team reward, the sum of the ``G_i`` by default (as the VDN/QMIX papers).
+    With ``termination="survival"``, ``alive`` is the surviving share ``mean_i (1 - term_i)``
+    instead: zeroing a crashed agent's utility does not stop a state-dependent bias (QMIX's
+    hypernetwork) from carrying that agent's future, which made QMIX's crashes nearly free
+    here and its ``Q_tot`` diverge (``docs/gdq-stability.md``, section 10).
     The loss is the PER-weighted mean of ``loss_function(y, Q_tot)``; ``|y - Q_tot|`` is
     written to ``"td_error"`` ``[*B, 1]``. The mixer's other inputs (QMIX's ``"state"``) are
     read from the data, ``("next", ...)`` for the target.
@@ -51,6 +57,9 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
         agent_target: a target copy of the agent network evaluates ``u'`` (double Q);
             ``False`` uses the online net, detached. Defaults to ``True``.
         team_reward: ``"sum"`` (default) or ``"mean"`` of the ``G_i``.
+        termination: ``"agents"`` (default: mask the terminated agents' utilities, bootstrap
+            while any agent is alive) or ``"survival"`` (also scale the bootstrap by the
+            surviving share).
         loss_function: ``"l2"``, ``"smooth_l1"`` (or ``"l1"``). Defaults to ``"l2"``.
         group: the agent group's name. Defaults to ``"agents"``.
         use_prioritized_weights: weight by ``priority_weight`` when present (``"auto"``).
@@ -106,6 +115,7 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
         gamma: float = 0.99,
         agent_target: bool = True,
         team_reward: Literal["mean", "sum"] = "sum",
+        termination: Literal["agents", "survival"] = "agents",
         loss_function: str = "l2",
         group: str = "agents",
         use_prioritized_weights: bool | Literal["auto"] = "auto",
@@ -119,12 +129,14 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
             use_prioritized_weights=use_prioritized_weights,
         )
         _check_choice("team_reward", team_reward, TEAM_REWARDS)
+        _check_choice("termination", termination, MIXER_TERMINATIONS)
         if not isinstance(mixer_network, TensorDictModule):
             raise TypeError(
                 "mixer_network must be a TensorDictModule around a torchrl Mixer, got "
                 f"{type(mixer_network).__name__}."
             )
         self.team_reward = team_reward
+        self.termination = termination
         self.convert_to_functional(mixer_network, "mixer_network", create_target_params=True)
 
     @property
@@ -168,7 +180,10 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
             next_tot = self._mix(
                 tensordict, next_utility, self.target_mixer_network_params, next_step=True
             )
-            alive = tr.nonterminal.amax(dim=-2)  # [*B, 1]
+            if self.termination == "survival":
+                alive = tr.nonterminal.mean(dim=-2)  # [*B, 1]
+            else:
+                alive = tr.nonterminal.amax(dim=-2)
             target = team_reduce(tr.reward, self.team_reward) + tr.discount * alive * next_tot
         td_error = (target - q_tot).detach()
         self._write_priority(tensordict, td_error.abs())

@@ -284,7 +284,7 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
             )
             in_keys = [(GROUP, "chosen_action_value"), "state"]
         mixer = TensorDictModule(mixer_net, in_keys=in_keys, out_keys=["chosen_action_value"])
-        loss = BranchingMixerDQNLoss(qnet, mixer, **common)
+        loss = BranchingMixerDQNLoss(qnet, mixer, termination=a.mixer_termination, **common)
     if a.target_update == "soft":
         updater = SoftUpdate(loss, tau=a.tau)
     else:

@@ -95,6 +95,7 @@ class AlgoConfig:
     estimator_output: Literal["joint", "per_agent"] = "per_agent"
     team_reward: Literal["mean", "sum"] = "mean"
     global_termination: Literal["survival", "all", "none"] = "survival"
+    mixer_termination: Literal["agents", "survival"] = "agents"  # QMIX / VDN bootstrap mask
     # which agent nets give the next V_i fed to V_G' (auto: target if agent_target else online)
     next_value_from: Literal["auto", "target", "online"] = "auto"
     mixing_embed_dim: int = 32  # QMIX
@@ -455,7 +456,7 @@ def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ())
 # Keys added after runs had been saved without them -> the value those runs trained with.
 ADDED_KEYS: dict[str, dict[str, Any]] = {
     "env": {"lidar_encoding": "range", "flat_actions": False},
-    "algo": {"estimator_output": "joint"},
+    "algo": {"estimator_output": "joint", "mixer_termination": "agents"},
 }
 
 
