@@ -140,6 +140,16 @@ def _at(curve: list[dict[str, float]], when: float, x: str = "time_s") -> float:
     return before[-1] if before else math.nan
 
 
+def _mean_between(curve: list[dict[str, float]], start: float, end: float) -> float:
+    """The mean logged training success over ``start``-``end`` s of training: a plateau's level
+    with less of one 100-epoch window's noise; nan if the run ended before ``end``."""
+    if not curve or curve[-1]["time_s"] < end * 0.98:
+        return math.nan
+    key = "train/success"
+    inside = [r[key] for r in curve if start <= r["time_s"] <= end and math.isfinite(r[key])]
+    return statistics.mean(inside) if inside else math.nan
+
+
 def _first_reach(curve: list[dict[str, float]], threshold: float) -> tuple[float, float]:
     """(seconds, frames) when the training success first reaches ``threshold`` (nan: never)."""
     for row in curve:
@@ -148,10 +158,12 @@ def _first_reach(curve: list[dict[str, float]], threshold: float) -> tuple[float
     return math.nan, math.nan
 
 
-def summarise_run(run_dir: Path, marks: list[float], frame_marks=()) -> dict[str, float]:
+def summarise_run(run_dir: Path, marks: list[float], frame_marks=(),
+                  plateau: tuple[float, float] | None = None) -> dict[str, float]:  # fmt: skip
     """One finished run: success at the time marks (s) and the frame marks (env steps: fair
-    when the machine's load varied), first time at 80 / 90 %, peak, final, drop, final
-    collisions, frames, and the unseen-map evaluation."""
+    when the machine's load varied), the mean success over the ``plateau`` window (s), first
+    time at 80 / 90 %, peak, final, drop, final collisions, frames, and the unseen-map
+    evaluation."""
     curve = _curve(run_dir)
     result = json.loads((run_dir / "result.json").read_text())
     success = [r["train/success"] for r in curve if math.isfinite(r["train/success"])]
@@ -159,6 +171,8 @@ def summarise_run(run_dir: Path, marks: list[float], frame_marks=()) -> dict[str
     final = success[-1] if success else math.nan
     out = {f"success@{m:g}s": _at(curve, m) for m in marks}
     out.update({f"success@{f / 1e3:g}k": _at(curve, f, "frames") for f in frame_marks})
+    if plateau is not None:
+        out["plateau"] = _mean_between(curve, *plateau)
     for threshold in (80, 90):
         out[f"t{threshold}_s"], out[f"frames{threshold}"] = _first_reach(curve, threshold)
     out.update(
@@ -174,14 +188,16 @@ def summarise_run(run_dir: Path, marks: list[float], frame_marks=()) -> dict[str
 
 
 def collect(results: Path, slugs: list[str], robots: list[int], marks: list[float],
-            frame_marks=()):  # fmt: skip
+            frame_marks=(), plateau: tuple[float, float] | None = None):  # fmt: skip
     """``{(row, N): [summary per finished seed]}`` from the run folders under ``results``."""
     summaries: dict[tuple[str, int], list[dict[str, float]]] = {}
     for slug in slugs:
         for n in robots:
             runs = sorted((results / slug).glob(f"*-n{n}-s*/result.json"))
             if runs:
-                summaries[(slug, n)] = [summarise_run(r.parent, marks, frame_marks) for r in runs]
+                summaries[(slug, n)] = [
+                    summarise_run(r.parent, marks, frame_marks, plateau) for r in runs
+                ]
     return summaries
 
 
@@ -210,11 +226,15 @@ def pm(values: list[float], digits: int = 1) -> str:
 
 
 def table(summaries: dict[tuple[str, int], list[dict[str, float]]], marks: list[float],
-          frame_marks=()) -> str:  # fmt: skip
+          frame_marks=(), plateau: tuple[float, float] | None = None) -> str:  # fmt: skip
     """Markdown, one row per (row, N): mean ± std over seeds."""
     cols = [f"success@{m:g}s" for m in marks] + [f"success@{f / 1e3:g}k" for f in frame_marks]
+    window = []
+    if plateau is not None:
+        cols.append("plateau")
+        window = [f"mean success % over {plateau[0] / 60:g}-{plateau[1] / 60:g} min"]
     head = ["row", "N", "seeds", *[f"success % at {m / 60:g} min" for m in marks],
-            *[f"success % at {f / 1e3:g}k steps" for f in frame_marks], "peak %",
+            *[f"success % at {f / 1e3:g}k steps" for f in frame_marks], *window, "peak %",
             "final %", "drop after peak", "final coll. %", "frames (k)", "unseen success %",
             "unseen coll. %"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -269,6 +289,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--budget", type=float, default=900.0, help="training seconds per run")
     p.add_argument("--marks", nargs="+", type=float, default=[300.0, 900.0], help="seconds")
     p.add_argument("--frame-marks", nargs="*", type=float, default=[], help="env steps")
+    p.add_argument("--plateau", nargs=2, type=float, metavar=("START", "END"),
+                   help="also the mean success over START-END seconds of training")  # fmt: skip
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--results", default="runs/ablation")
     p.add_argument("--set", nargs="*", default=[], help="overrides for every row (key=value)")
@@ -285,8 +307,9 @@ def main(argv: list[str] | None = None) -> int:
     results = Path(args.results)
     if not args.report_only:
         run_rows(args.rows, args.robots, args.seeds, args.budget, results, args.workers, args.set)
-    summaries = collect(results, args.rows, args.robots, args.marks, args.frame_marks)
-    md = table(summaries, args.marks, args.frame_marks)
+    plateau = tuple(args.plateau) if args.plateau else None
+    summaries = collect(results, args.rows, args.robots, args.marks, args.frame_marks, plateau)
+    md = table(summaries, args.marks, args.frame_marks, plateau)
     (results / "table.md").write_text(md + "\n")
     (results / "summary.json").write_text(
         json.dumps({f"{s}-n{n}": v for (s, n), v in summaries.items()}, indent=1)

@@ -50,7 +50,12 @@ def test_summary_marks_peak_drop_and_first_reach(tmp_path):
     rows = [(100, 1e4, 40.0, 50.0), (290, 3e4, 85.0, 10.0), (310, 3.2e4, 92.0, 5.0),
             (600, 6e4, 70.0, 25.0)]  # fmt: skip
     _fake_run(tmp_path / "defaults" / "gdq-n2-s0", rows, UNSEEN)
-    s = ablation.summarise_run(tmp_path / "defaults" / "gdq-n2-s0", [300, 600, 900], [3.1e4, 1e5])
+    s = ablation.summarise_run(
+        tmp_path / "defaults" / "gdq-n2-s0", [300, 600, 900], [3.1e4, 1e5], plateau=(280, 600)
+    )
+    assert s["plateau"] == pytest.approx((85.0 + 92.0 + 70.0) / 3)  # the rows at 290-600 s
+    late = ablation.summarise_run(tmp_path / "defaults" / "gdq-n2-s0", [300], plateau=(300, 900))
+    assert math.isnan(late["plateau"])  # the run ended before the window did
     assert s["success@300s"] == 85.0 and s["success@600s"] == 70.0
     assert s["success@31k"] == 85.0 and math.isnan(s["success@100k"])  # at 31k env steps
     assert math.isnan(s["success@900s"])  # the run ended before 15 minutes
@@ -67,6 +72,10 @@ def test_tables_average_over_seeds(tmp_path):
     assert list(summaries) == [("defaults", 4)]  # no iql runs, no N=2 runs
     md = ablation.table(summaries, [300])
     assert "| GDQ, chosen defaults (one V_G,i per robot, w=1) | 4 | 2 | 70.0 ± 14.1 |" in md
+    summaries = ablation.collect(tmp_path, ["defaults"], [4], marks=[300], plateau=(0, 300))
+    md = ablation.table(summaries, [300], plateau=(0, 300))
+    assert "| success % at 5 min | mean success % over 0-5 min | peak % |" in md
+    assert "| 4 | 2 | 70.0 ± 14.1 | 60.0 ± 7.1 |" in md  # (50 + 60) / 2 and (50 + 80) / 2
     speed = learning_speed.table(summaries)
     assert "| gdq | 4 | 2 | 300 | 30 | - | 0/2 | 70.0 ± 14.1 |" in speed  # one seed reached 80
     ablation.plot(tmp_path, ["defaults"], [4], tmp_path / "a.png")
