@@ -32,9 +32,14 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     "iql": ("IQL (independent dueling DDQN)", "iql", []),
     "vdn": ("VDN", "vdn", []),
     "qmix": ("QMIX", "qmix", []),
-    "qmix-survival": (
-        "QMIX, bootstrap scaled by the surviving share",
+    "qmix-agents": (
+        "QMIX, bootstrap while any robot is alive (the previous default)",
         "qmix",
+        ["algo.mixer_termination=agents"],
+    ),
+    "vdn-survival": (
+        "VDN, bootstrap scaled by the surviving share",
+        "vdn",
         ["algo.mixer_termination=survival"],
     ),
     "lidar-range": (

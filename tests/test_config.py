@@ -140,3 +140,8 @@ def test_chosen_training_defaults_are_pinned():
     assert loss.global_value_network.module.per_agent  # one V_G,i per robot
     assert loss.global_termination == "survival" and loss.next_value_from == "target"
     assert loss.agent_target
+    for algo, termination in (("qmix", "survival"), ("vdn", "agents")):
+        mixed = load_config(overrides=[f"algo={algo}", "env.n_robots=2", "env.num_envs=2"])
+        assert mixed.algo.mixer_termination == "auto"
+        loss, _ = builders.make_loss(mixed, builders.make_qnet(mixed, env), env)
+        assert loss.termination == termination

@@ -284,7 +284,10 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
             )
             in_keys = [(GROUP, "chosen_action_value"), "state"]
         mixer = TensorDictModule(mixer_net, in_keys=in_keys, out_keys=["chosen_action_value"])
-        loss = BranchingMixerDQNLoss(qnet, mixer, termination=a.mixer_termination, **common)
+        termination = a.mixer_termination
+        if termination == "auto":
+            termination = "survival" if a.name == "qmix" else "agents"
+        loss = BranchingMixerDQNLoss(qnet, mixer, termination=termination, **common)
     if a.target_update == "soft":
         updater = SoftUpdate(loss, tau=a.tau)
     else:

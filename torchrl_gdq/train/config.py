@@ -95,7 +95,9 @@ class AlgoConfig:
     estimator_output: Literal["joint", "per_agent"] = "per_agent"
     team_reward: Literal["mean", "sum"] = "mean"
     global_termination: Literal["survival", "all", "none"] = "survival"
-    mixer_termination: Literal["agents", "survival"] = "agents"  # QMIX / VDN bootstrap mask
+    # QMIX / VDN bootstrap mask; auto: survival for QMIX (its hypernetwork bias carried crashed
+    # robots' futures, docs/gdq-stability.md section 10), agents for VDN
+    mixer_termination: Literal["auto", "agents", "survival"] = "auto"
     # which agent nets give the next V_i fed to V_G' (auto: target if agent_target else online)
     next_value_from: Literal["auto", "target", "online"] = "auto"
     mixing_embed_dim: int = 32  # QMIX
