@@ -58,9 +58,8 @@ class EnvConfig:
     lidar_noise: float = 0.0
     # 0.12 / range: GDQ N=4 72-73 % at 150k env steps (2 seeds) against 59 % with range / 3.5
     lidar_encoding: Literal["range", "inverse", "log"] = "inverse"
-    flat_actions: bool = (
-        False  # navigation: one head of 25 joint actions instead of 2 branches of 5
-    )
+    # navigation: one head of 25 joint actions instead of two branches of 5
+    flat_actions: bool = False
     backend: Literal["vmas", "pettingzoo"] = "vmas"  # coop_nav only
     max_steps: int = 25  # coop_nav episode length
 
