@@ -2,11 +2,11 @@
 
 Runs a saved run's greedy policy (or, with ``--eps``, the epsilon-greedy one it trained with) on
 a map and sorts every epoch end: success, timeout, a collision with a wall or obstacle, or a
-collision with another robot. It also splits the epochs by whether the goal was in sight: whether
-the robot's body could drive straight from the epoch's start to its goal without touching an
-obstacle (other robots aside), or had to go around one. For each collision it also records the linear-velocity action of
-the crashing step and the bearing of the shortest lidar ray just before it (left, ahead,
-right), which tells head-on crashes from side swipes. Usage::
+collision with another robot. It also splits the epochs by whether the goal was in sight:
+whether the robot's body could drive straight from the epoch's start to its goal without
+touching an obstacle (other robots aside), or had to go around one. For each collision it also
+records the linear-velocity action of the crashing step and the bearing of the shortest lidar
+ray just before it (left, ahead, right), which tells head-on crashes from side swipes. Usage::
 
     python benchmarks/failure_modes.py runs/gdq-n4-s0-... --map train
     python benchmarks/failure_modes.py RUN --map test --eps 0.05 --steps 2000 --json out.json
@@ -69,9 +69,9 @@ def count_failures(
         collisions; ``in_sight`` and ``behind``: the same for the epochs whose goal was (not)
         in sight from their start (:func:`goal_in_sight`); ``collisions``: counts by
         ``"<bearing>, fast|slow"`` (fast: linear action 0.15 or 0.2 m/s) of the shortest lidar
-        ray before the crash; ``stalled``: the % of
-        timeouts whose robot moved less than 5 cm in its last 100 steps; ``stopped``: the %
-        of the timed-out epochs' steps with linear action 0.
+        ray before the crash; ``stalled``: the % of timeouts whose robot moved less than 5 cm
+        in its last 100 steps; ``stopped``: the % of the timed-out epochs' steps with linear
+        action 0.
     """
     gen = torch.Generator().manual_seed(seed)
     choices = 25 if env.flat_actions else 5
