@@ -244,7 +244,7 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
         if (
             inputs.ndim < -agent_dim
             or inputs.shape[agent_dim] != self.n_agents
-            or inputs.shape[-1] != self.n_agent_inputs * (1 if self.recurrent else self.frames)
+            or inputs.shape[-1] != self.n_agent_inputs * self.frames  # frames is 1 with an LSTM
         ):
             raise ValueError(self._shape_error(inputs))
         return inputs
