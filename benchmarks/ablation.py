@@ -66,6 +66,14 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     ),
     "flat-actions": ("GDQ, one head of 25 joint actions", "gdq", ["env.flat_actions=true"]),
     "gamma0.995": ("GDQ, gamma 0.995", "gdq", ["algo.gamma=0.995"]),
+    "geodesic": ("GDQ, progress measured around obstacles", "gdq", ["env.progress=geodesic"]),
+    "iql-geodesic": ("IQL, progress measured around obstacles", "iql", ["env.progress=geodesic"]),
+    "vdn-geodesic": ("VDN, progress measured around obstacles", "vdn", ["env.progress=geodesic"]),
+    "qmix-geodesic": (
+        "QMIX, progress measured around obstacles",
+        "qmix",
+        ["env.progress=geodesic"],
+    ),
     "joint": ("GDQ, one joint V_G of the team reward (w=1)", "gdq", [JOINT]),
     "joint-w0.5": (
         "GDQ, one joint V_G, half V_G' half V_i' (w=0.5, the previous default)",

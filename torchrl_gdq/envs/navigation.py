@@ -33,12 +33,14 @@ from torch import Tensor
 from torchrl.data import Categorical, Composite, MultiCategorical, Unbounded
 from torchrl.envs import EnvBase
 
+from torchrl_gdq.envs.geodesic import PROGRESS_MODES, GeodesicField
 from torchrl_gdq.envs.geometry import wrap_angle
 from torchrl_gdq.envs.lidar import Lidar, lidar_angles
 from torchrl_gdq.envs.maps import Map
 
 __all__ = [
     "LIDAR_ENCODINGS",
+    "PROGRESS_MODES",
     "BranchActionSpec",
     "MultiRobotNavEnv",
     "NestedResetMixin",
@@ -173,6 +175,11 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         device: where everything runs.
         seed: seed of the env's own ``torch.Generator`` (``None``: drawn from torch's global RNG).
         alpha: weight of the progress reward ``alpha * (d_prev - d)``.
+        progress: how that ``d`` to the goal is measured: ``"euclidean"`` (the paper's
+            straight line, the default) or ``"geodesic"`` (the shortest path the robot's body
+            can drive around the map's static obstacles, :class:`~.geodesic.GeodesicField`;
+            a detour around an obstacle is then paid as progress). Success and the
+            observation's goal distance stay Euclidean either way.
         step_penalty: subtracted from the progress reward every step.
         goal_tolerance: a robot within this distance of its goal succeeds.
         epoch_timeout: steps after which a robot's epoch times out (new goal, same pose).
@@ -219,6 +226,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         device: torch.device | str = "cpu",
         seed: int | None = None,
         alpha: float = 15.0,
+        progress: str = "euclidean",
         step_penalty: float = 0.005,
         goal_tolerance: float = 0.10,
         epoch_timeout: int = 500,
@@ -252,6 +260,8 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
             raise ValueError(
                 f"goal_distance must be (lo, hi) with 0 <= lo < hi, got {goal_distance}"
             )
+        if progress not in PROGRESS_MODES:
+            raise ValueError(f"progress must be one of {PROGRESS_MODES}, got {progress!r}")
         if lidar_noise < 0:
             raise ValueError(f"lidar_noise must be >= 0, got {lidar_noise}")
         if lidar_encoding not in LIDAR_ENCODINGS:
@@ -277,6 +287,10 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         self.group = group
         self._nested_reset_groups = (group,)
         self.alpha = float(alpha)
+        self.progress = progress
+        self._geodesic = (
+            GeodesicField.for_map(self.map).to(device) if progress == "geodesic" else None
+        )
         self.step_penalty = float(step_penalty)
         self.goal_tolerance = float(goal_tolerance)
         self.epoch_timeout = None if epoch_timeout is None else int(epoch_timeout)
@@ -636,7 +650,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         )
         self.epoch_step = self.epoch_step.masked_fill(robots, 0)
         self.epoch_return = self.epoch_return.masked_fill(robots, 0.0)
-        self.dist = torch.where(robots, (self.goal - self.pos).norm(dim=-1), self.dist)
+        self.dist = torch.where(robots, self._progress_distance(self.pos), self.dist)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         B, N, g = self.num_envs, self.n_robots, self.group
@@ -712,7 +726,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         self.epoch_start = torch.cat((self.pos, self.theta.unsqueeze(-1)), -1)
         self.epoch_step = torch.zeros_like(self.epoch_step)
         self.epoch_return = torch.zeros_like(self.epoch_return)
-        self.dist = (self.goal - self.pos).norm(dim=-1)
+        self.dist = self._progress_distance(self.pos)
         self.pending_respawn = torch.zeros_like(self.pending_respawn)
         self._never_observed = False
         self._resume_pending = False
@@ -782,6 +796,8 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         collision = self.collisions(self.pos)
         d = (self.goal - self.pos).norm(dim=-1)
         success = (d < self.goal_tolerance) & ~collision
+        if self._geodesic is not None:
+            d = self._progress_distance(self.pos)
         reward = self.alpha * (self.dist - d) - self.step_penalty
         reward = torch.where(success, 1.0, reward)
         reward = torch.where(collision, -1.0, reward)
@@ -821,6 +837,12 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         return {"reward": reward, "terminated": collision, "truncated": truncated, "info": info}
 
     # ------------------------------------------------------------------------------ physics, sensing
+    def _progress_distance(self, pos: Tensor) -> Tensor:
+        """``[B, N]``: the distance from ``pos`` to the goals that the progress reward measures."""
+        if self._geodesic is None:
+            return (self.goal - pos).norm(dim=-1)
+        return self._geodesic.distance(pos, self.goal)
+
     def collisions(self, pos: Tensor) -> Tensor:
         """``[B, N]``: robots at ``pos`` overlapping (or touching) an obstacle, a wall or another robot."""
         r = ROBOT_RADIUS + COLLISION_TOLERANCE

@@ -95,6 +95,7 @@ def make_env(
             lidar_noise=e.lidar_noise,
             lidar_encoding=e.lidar_encoding,
             flat_actions=e.flat_actions,
+            progress=e.progress,
             seed=seed,
             device=cfg.device,
         )

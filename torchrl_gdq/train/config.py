@@ -60,6 +60,8 @@ class EnvConfig:
     lidar_encoding: Literal["range", "inverse", "log"] = "inverse"
     # navigation: one head of 25 joint actions instead of two branches of 5
     flat_actions: bool = False
+    # navigation: the progress reward's distance to the goal, straight (the paper) or around obstacles
+    progress: Literal["euclidean", "geodesic"] = "euclidean"
     backend: Literal["vmas", "pettingzoo"] = "vmas"  # coop_nav only
     max_steps: int = 25  # coop_nav episode length
 
@@ -456,7 +458,7 @@ def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ())
 
 # Keys added after runs had been saved without them -> the value those runs trained with.
 ADDED_KEYS: dict[str, dict[str, Any]] = {
-    "env": {"lidar_encoding": "range", "flat_actions": False},
+    "env": {"lidar_encoding": "range", "flat_actions": False, "progress": "euclidean"},
     "algo": {"estimator_output": "joint", "mixer_termination": "agents"},
 }
 
@@ -495,7 +497,7 @@ def load_config(
         >>> load_config(overrides=["env.robots=2"])
         Traceback (most recent call last):
         ...
-        torchrl_gdq.train.config.ConfigError: unknown config key 'env.robots': 'robots' is not in env (expected one of ['backend', 'epoch_timeout', 'flat_actions', 'history', 'horizon', 'lidar_encoding', 'lidar_noise', 'map', 'max_steps', 'n_robots', 'name', 'num_envs'])
+        torchrl_gdq.train.config.ConfigError: unknown config key 'env.robots': 'robots' is not in env (expected one of ['backend', 'epoch_timeout', 'flat_actions', 'history', 'horizon', 'lidar_encoding', 'lidar_noise', 'map', 'max_steps', 'n_robots', 'name', 'num_envs', 'progress'])
     """
     data: dict[str, Any] = {}
     if path is not None:
