@@ -1,5 +1,6 @@
 """Environments: the multi-robot lidar navigation env, its maps, geometry and rendering."""
 
+from torchrl_gdq.envs.geodesic import PROGRESS_MODES, GeodesicField
 from torchrl_gdq.envs.geometry import StaticScene
 from torchrl_gdq.envs.lidar import Lidar, lidar_angles
 from torchrl_gdq.envs.maps import Map, MapError
@@ -13,12 +14,14 @@ from torchrl_gdq.envs.navigation import (
 from torchrl_gdq.envs.render import render_env, render_frame, save_gif, save_png, save_rollout
 
 __all__ = [
+    "GeodesicField",
     "LIDAR_ENCODINGS",
     "Lidar",
     "Map",
     "MapError",
     "MultiRobotNavEnv",
     "NestedResetMixin",
+    "PROGRESS_MODES",
     "StaticScene",
     "decode_lidar",
     "encode_lidar",

@@ -40,7 +40,6 @@ from torchrl_gdq.envs.maps import Map
 
 __all__ = [
     "LIDAR_ENCODINGS",
-    "PROGRESS_MODES",
     "BranchActionSpec",
     "MultiRobotNavEnv",
     "NestedResetMixin",
