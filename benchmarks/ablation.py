@@ -67,6 +67,12 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     "flat-actions": ("GDQ, one head of 25 joint actions", "gdq", ["env.flat_actions=true"]),
     "gamma0.995": ("GDQ, gamma 0.995", "gdq", ["algo.gamma=0.995"]),
     "geodesic": ("GDQ, progress measured around obstacles", "gdq", ["env.progress=geodesic"]),
+    "residual-geodesic": (
+        "GDQ, progress around obstacles, V_G,i = V_i + the estimator's MLP",
+        "gdq",
+        ["env.progress=geodesic", "algo.estimator_residual=true"],
+    ),
+    "residual": ("GDQ, V_G,i = V_i + the estimator's MLP", "gdq", ["algo.estimator_residual=true"]),
     "iql-geodesic": ("IQL, progress measured around obstacles", "iql", ["env.progress=geodesic"]),
     "vdn-geodesic": ("VDN, progress measured around obstacles", "vdn", ["env.progress=geodesic"]),
     "qmix-geodesic": (

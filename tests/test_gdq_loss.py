@@ -227,11 +227,11 @@ def test_estimator_output_of_another_shape_is_named(stub_qnet, linear_mixer, mak
         GlobalValueMixer(3, per_agent=True)(torch.zeros(4, 2, 1))
 
 
-def _real_loss(n_agents=3, D=2, F=6, per_agent=False, **kwargs) -> GDQLoss:
+def _real_loss(n_agents=3, D=2, F=6, per_agent=False, residual=False, **kwargs) -> GDQLoss:
     torch.manual_seed(0)
     qnet = DuelingQModule(MultiAgentDuelingNet(F, n_agents, D, K))
     mixer = TensorDictModule(
-        GlobalValueMixer(n_agents, per_agent=per_agent),
+        GlobalValueMixer(n_agents, per_agent=per_agent, residual=residual),
         in_keys=[("agents", "state_value")],
         out_keys=["state_value"],
     )
@@ -255,6 +255,17 @@ def test_agent_and_estimator_losses_do_not_cross(per_agent, make_batch):
         g is not None and g.abs().sum() > 0 for g in _grads(out["loss_agents"], agent_params)
     )
     assert any(g is not None and g.abs().sum() > 0 for g in _grads(out["loss_global"], est_params))
+
+
+def test_residual_estimator_starts_with_the_independent_target(make_batch):
+    """With ``residual=True`` and one output per robot, V_G,i' = V_i' before any update: the
+    robot loss equals the one with no share of V_G' (w = 0, independent DDQN)."""
+    data = make_batch(8, 3, 2, K, obs_features=6, terminated=torch.rand(8, 3, 1) < 0.3)
+    gdq = _real_loss(per_agent=True, residual=True)(data.clone())
+    iql = _real_loss(per_agent=True, global_value_weight=0.0)(data.clone())
+    torch.testing.assert_close(gdq["loss_agents"], iql["loss_agents"])
+    plain = _real_loss(per_agent=True)(data.clone())
+    assert not torch.allclose(plain["loss_agents"], iql["loss_agents"])
 
 
 @pytest.mark.parametrize("updater", ["hard", "soft"])

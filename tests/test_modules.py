@@ -444,3 +444,26 @@ def test_global_value_mixer(device):
     module = TensorDictModule(mixer, in_keys=[("agents", "state_value")], out_keys=["state_value"])
     td = TensorDict({("agents", "state_value"): v[0]}, [5], device=device)
     assert module(td)["state_value"].shape == (5, 1)
+
+
+@pytest.mark.parametrize("per_agent", [True, False])
+def test_residual_global_value_mixer_starts_at_the_robots_values(per_agent):
+    """``residual=True``: V_G,i = V_i (per agent) or mean_i V_i (joint) before any update, the
+    MLP's correction added on top. The zero output layer learns first, the hidden layers from
+    the second step on."""
+    torch.manual_seed(0)
+    mixer = GlobalValueMixer(3, per_agent=per_agent, residual=True)
+    v = torch.randn(5, 3, 1)
+    skip = v if per_agent else v.mean(-2)
+    torch.testing.assert_close(mixer(v), skip)
+    with torch.no_grad():
+        mixer.net[-1].bias.fill_(0.5)
+    torch.testing.assert_close(mixer(v), skip + 0.5)
+    opt = torch.optim.SGD(mixer.parameters(), lr=0.1)
+    mixer(v).square().sum().backward()
+    assert all(p.grad.abs().sum() > 0 for p in mixer.net[-1].parameters())
+    assert mixer.net[0].weight.grad.abs().sum() == 0
+    opt.step()
+    opt.zero_grad()
+    mixer(v).square().sum().backward()
+    assert mixer.net[0].weight.grad.abs().sum() > 0

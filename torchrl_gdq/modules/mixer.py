@@ -24,11 +24,17 @@ class GlobalValueMixer(Mixer):
     vector ``r``: the same centralized input, one output per agent, ``V_G,i`` learned from agent
     ``i``'s own return (for tasks whose rewards are individual, like the navigation task).
 
+    ``residual=True`` adds a skip connection: ``V_G,i = V_i + f_c(v)_i`` (per agent) or
+    ``V_G = mean_i V_i + f_c(v)`` (joint), with ``f_c``'s output layer starting at zero. The
+    estimator then starts as the robots' own values (IQL's target) and learns what the
+    others' values add to them.
+
     Args:
         n_agents: number of agents ``N``.
 
     Keyword Args:
         per_agent: one output per agent instead of one joint value. Defaults to ``False``.
+        residual: ``V_i`` (or their mean) plus the MLP's output. Defaults to ``False``.
         num_cells: hidden widths. Defaults to ``(64, 64)``.
         activation_class: hidden activation. Defaults to ``nn.ReLU``.
         device: where the parameters live.
@@ -53,6 +59,7 @@ class GlobalValueMixer(Mixer):
         n_agents: int,
         *,
         per_agent: bool = False,
+        residual: bool = False,
         num_cells: Sequence[int] = (64, 64),
         activation_class: type[nn.Module] = nn.ReLU,
         device: DEVICE_TYPING | None = None,
@@ -66,8 +73,12 @@ class GlobalValueMixer(Mixer):
             layers += [nn.Linear(in_features, cells, device=device), activation_class()]
             in_features = cells
         layers.append(nn.Linear(in_features, n_agents if per_agent else 1, device=device))
+        if residual:
+            nn.init.zeros_(layers[-1].weight)
+            nn.init.zeros_(layers[-1].bias)
         self.net = nn.Sequential(*layers)
         self.per_agent = per_agent
+        self.residual = residual
 
     def forward(self, state_value: torch.Tensor) -> torch.Tensor:
         """``[*B, N, 1]`` -> ``[*B, 1]`` (torchrl's checks), or ``[*B, N, 1]`` with ``per_agent``."""
@@ -86,5 +97,8 @@ class GlobalValueMixer(Mixer):
         The argument keeps torchrl's ``Mixer.mix`` name; here it holds the ``V_i`` (``state`` is
         unused).
         """
-        out = self.net(chosen_action_value.squeeze(-1))
+        v = chosen_action_value.squeeze(-1)
+        out = self.net(v)
+        if self.residual:
+            out = out + (v if self.per_agent else v.mean(-1, keepdim=True))
         return out.unsqueeze(-1) if self.per_agent else out

@@ -255,7 +255,10 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
     if a.name == "gdq":
         mixer = TensorDictModule(
             GlobalValueMixer(
-                cfg.env.n_robots, per_agent=a.estimator_output == "per_agent", device=cfg.device
+                cfg.env.n_robots,
+                per_agent=a.estimator_output == "per_agent",
+                residual=a.estimator_residual,
+                device=cfg.device,
             ),
             in_keys=[(GROUP, "state_value")],
             out_keys=["state_value"],

@@ -94,6 +94,8 @@ class AlgoConfig:
     # the estimator's output: one V_G,i per robot learned from its own return (the paper's bold r;
     # learned fastest on navigation, docs/gdq-stability.md), or one joint V_G of the team reward
     estimator_output: Literal["joint", "per_agent"] = "per_agent"
+    # V_G = V_i (or their mean) + the estimator's MLP, whose output layer starts at zero
+    estimator_residual: bool = False
     team_reward: Literal["mean", "sum"] = "mean"
     global_termination: Literal["survival", "all", "none"] = "survival"
     # QMIX / VDN bootstrap mask; auto: survival for QMIX (its hypernetwork bias carried crashed
@@ -459,7 +461,11 @@ def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ())
 # Keys added after runs had been saved without them -> the value those runs trained with.
 ADDED_KEYS: dict[str, dict[str, Any]] = {
     "env": {"lidar_encoding": "range", "flat_actions": False, "progress": "euclidean"},
-    "algo": {"estimator_output": "joint", "mixer_termination": "agents"},
+    "algo": {
+        "estimator_output": "joint",
+        "mixer_termination": "agents",
+        "estimator_residual": False,
+    },
 }
 
 
