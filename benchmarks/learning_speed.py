@@ -10,6 +10,7 @@ folder, so one sweep serves both tables; finished runs are skipped, killed ones 
     python benchmarks/learning_speed.py --algos gdq iql vdn qmix --robots 2 4 --seeds 0 1 2 \\
         --budget 900
     python benchmarks/learning_speed.py --report-only
+    python benchmarks/learning_speed.py --progress geodesic --report-only   # the *-geodesic rows
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from pathlib import Path
 from ablation import collect, pm, run_rows
 
 ROW_OF = {"gdq": "defaults", "iql": "iql", "vdn": "vdn", "qmix": "qmix"}
+# env.progress=geodesic: the same algorithms with the progress reward measured around obstacles
+GEODESIC_ROW_OF = {algo: ("geodesic" if algo == "gdq" else f"{algo}-geodesic") for algo in ROW_OF}
 
 
 def table(summaries: dict[tuple[str, int], list[dict[str, float]]]) -> str:
@@ -31,7 +34,7 @@ def table(summaries: dict[tuple[str, int], list[dict[str, float]]]) -> str:
             "peak %", "final %", "drop after peak", "frames (k)", "unseen success %",
             "unseen reward", "unseen steps", "unseen coll. %"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    algo_of = {row: algo for algo, row in ROW_OF.items()}
+    algo_of = {row: algo for rows in (ROW_OF, GEODESIC_ROW_OF) for algo, row in rows.items()}
     for (row, n), runs in summaries.items():
         reached = sum(math.isfinite(r["t90_s"]) for r in runs)
         cells = [algo_of[row], str(n), str(len(runs)), pm([r["t80_s"] for r in runs], 0),
@@ -54,16 +57,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--results", default="runs/ablation", help="shared with ablation.py")
     p.add_argument("--set", nargs="*", default=[], help="extra config overrides (key=value)")
+    p.add_argument("--progress", choices=["euclidean", "geodesic"], default="euclidean",
+                   help="the progress reward's distance (the ablation rows *-geodesic)")  # fmt: skip
     p.add_argument("--report-only", action="store_true", help="no training: the table only")
     args = p.parse_args(argv)
-    rows = [ROW_OF[a] for a in args.algos]
+    rows = [(GEODESIC_ROW_OF if args.progress == "geodesic" else ROW_OF)[a] for a in args.algos]
     results = Path(args.results)
     if not args.report_only:
         run_rows(rows, args.robots, args.seeds, args.budget, results, args.workers, args.set)
     summaries = collect(results, rows, args.robots, marks=[args.budget])
     md = table(summaries)
-    (results / "learning_speed.md").write_text(md + "\n")
-    (results / "learning_speed.json").write_text(
+    stem = "learning_speed" + ("_geodesic" if args.progress == "geodesic" else "")
+    (results / f"{stem}.md").write_text(md + "\n")
+    (results / f"{stem}.json").write_text(
         json.dumps({f"{r}-n{n}": v for (r, n), v in summaries.items()}, indent=1)
     )
     print(md)

@@ -86,3 +86,17 @@ def test_unknown_row_is_refused(capsys):
     with pytest.raises(SystemExit):
         ablation.main(["--rows", "bogus", "--list"])
     assert "unknown rows ['bogus']" in capsys.readouterr().err
+
+
+def test_learning_speed_reads_the_geodesic_rows(tmp_path, capsys):
+    rows = [(100, 1e4, 50.0, 30.0), (300, 3e4, 85.0, 10.0)]
+    _fake_run(tmp_path / "iql-geodesic" / "iql-n4-s0", rows, UNSEEN)
+    _fake_run(tmp_path / "iql" / "iql-n4-s0", [(300, 3e4, 40.0, 50.0)], UNSEEN)
+    argv = ["--report-only", "--algos", "iql", "--robots", "4", "--results", str(tmp_path)]
+    learning_speed.main([*argv, "--progress", "geodesic"])
+    geodesic = (tmp_path / "learning_speed_geodesic.md").read_text()
+    assert "| iql | 4 | 1 | 300 | 30 | - | 0/1 | 85.0 |" in geodesic
+    learning_speed.main(argv)
+    assert (
+        "| iql | 4 | 1 | - | - | - | 0/1 | 40.0 |" in (tmp_path / "learning_speed.md").read_text()
+    )
