@@ -27,6 +27,7 @@ from pathlib import Path
 
 # slug -> (label, algo, overrides of the chosen defaults)
 JOINT = "algo.estimator_output=joint"
+GEODESIC = "env.progress=geodesic"  # the progress reward measured around the obstacles
 ROWS: dict[str, tuple[str, str, list[str]]] = {
     "defaults": ("GDQ, chosen defaults (one V_G,i per robot, w=1)", "gdq", []),
     "iql": ("IQL (independent dueling DDQN)", "iql", []),
@@ -66,20 +67,21 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     ),
     "flat-actions": ("GDQ, one head of 25 joint actions", "gdq", ["env.flat_actions=true"]),
     "gamma0.995": ("GDQ, gamma 0.995", "gdq", ["algo.gamma=0.995"]),
-    "geodesic": ("GDQ, progress measured around obstacles", "gdq", ["env.progress=geodesic"]),
+    "geodesic": ("GDQ, progress measured around obstacles", "gdq", [GEODESIC]),
     "residual-geodesic": (
         "GDQ, progress around obstacles, V_G,i = V_i + the estimator's MLP",
         "gdq",
-        ["env.progress=geodesic", "algo.estimator_residual=true"],
+        [GEODESIC, "algo.estimator_residual=true"],
     ),
     "residual": ("GDQ, V_G,i = V_i + the estimator's MLP", "gdq", ["algo.estimator_residual=true"]),
-    "iql-geodesic": ("IQL, progress measured around obstacles", "iql", ["env.progress=geodesic"]),
-    "vdn-geodesic": ("VDN, progress measured around obstacles", "vdn", ["env.progress=geodesic"]),
-    "qmix-geodesic": (
-        "QMIX, progress measured around obstacles",
-        "qmix",
-        ["env.progress=geodesic"],
-    ),
+    **{
+        f"{algo}-geodesic": (
+            f"{algo.upper()}, progress measured around obstacles",
+            algo,
+            [GEODESIC],
+        )
+        for algo in ("iql", "vdn", "qmix")
+    },
     "joint": ("GDQ, one joint V_G of the team reward (w=1)", "gdq", [JOINT]),
     "joint-w0.5": (
         "GDQ, one joint V_G, half V_G' half V_i' (w=0.5, the previous default)",
