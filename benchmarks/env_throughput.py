@@ -7,6 +7,8 @@ with random actions, after a warm-up. Implementations:
   (``compile_lidar=False``);
 * ``ours-torchrl``: ``env.rand_action`` + ``env.step_and_maybe_reset`` (what a Collector does:
   TensorDict in and out, per-robot respawns through ``("agents", "_reset")``), eager lidar;
+* ``ours-geodesic``: ``step_raw`` with ``progress="geodesic"`` (the progress reward measured
+  around the obstacles), eager lidar: its cost against ``ours-raw``;
 * ``ours-compiled``: ``step_raw`` with ``compile_lidar=True`` (what ``compile_lidar=None``, the
   default, picks from 2048 robots on CPU); compiling happens in the first reset, excluded from the
   rate and reported as ``reset_s``;
@@ -19,6 +21,8 @@ of the repeats is reported. Usage::
     python benchmarks/env_throughput.py --quick          # a few minutes
     python benchmarks/env_throughput.py                  # the full grid
     python benchmarks/env_throughput.py --only 1024x8 --repeats 5 --threads 1,2
+    python benchmarks/env_throughput.py --only 16x4 --impls ours-raw,ours-geodesic --threads 1 \
+        --compiled-for --repeats 5
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ import subprocess
 import sys
 import time
 
-IMPLS = ("ours-raw", "ours-torchrl", "ours-compiled", "vmas")
+IMPLS = ("ours-raw", "ours-torchrl", "ours-geodesic", "ours-compiled", "vmas")
 
 
 def worker(
@@ -56,7 +60,12 @@ def worker(
 
         t0 = time.perf_counter()
         env = MultiRobotNavEnv(
-            num_envs=B, n_robots=N, map=map_name, seed=0, compile_lidar=impl == "ours-compiled"
+            num_envs=B,
+            n_robots=N,
+            map=map_name,
+            seed=0,
+            compile_lidar=impl == "ours-compiled",
+            progress="geodesic" if impl == "ours-geodesic" else "euclidean",
         )
         td = env.reset()
         info["reset_s"] = time.perf_counter() - t0  # construction + first reset (+ compiling)

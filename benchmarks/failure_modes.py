@@ -41,9 +41,7 @@ PATH_SAMPLES = 64  # points along a start-goal line checked for the goal being i
 def goal_in_sight(env: MultiRobotNavEnv, start: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
     """``[P]`` bool: a robot's body fits all along the straight line from ``start`` to ``goal``
     (``[P, 2]``): the walls and obstacles (not the robots) keep ``ROBOT_RADIUS`` from it."""
-    t = torch.linspace(0, 1, PATH_SAMPLES, device=start.device).view(1, -1, 1)
-    points = start.unsqueeze(1) + t * (goal - start).unsqueeze(1)  # [P, S, 2]
-    return (env.scene.clearance(points) >= ROBOT_RADIUS).all(-1)
+    return env.scene.segment_clearance(start, goal, PATH_SAMPLES) >= ROBOT_RADIUS
 
 
 def bearing(ray: int) -> str:

@@ -93,3 +93,18 @@ def test_config_key_reaches_train_and_eval_envs():
     assert builders.make_env(load_config(overrides=["env.n_robots=2"])).progress == "euclidean"
     with pytest.raises(ConfigError, match="env.progress='straight' is not allowed"):
         load_config(overrides=["env.progress=straight"])
+
+
+def test_random_steps_pay_about_what_the_straight_line_would():
+    """Random robots on the train map: a 1 cm step pays at most 15 * 0.01 - 0.005 = 0.145 with
+    the straight line. The grid's 16 directions and its cells next to obstacles let a few steps
+    pay more: more than 0.16 in under 0.5 % of the steps, and more than 0.2 only within 0.2 m of
+    an obstacle (measured: 0.08 %, and within 0.18 m)."""
+    env = MultiRobotNavEnv(num_envs=16, n_robots=4, seed=0, progress="geodesic")
+    torch.manual_seed(0)
+    ro = env.rollout(1000, break_when_any_done=False)
+    r = ro["next", "agents", "reward"][..., 0]
+    moving = r.abs() < 0.99  # neither a success (+1) nor a collision (-1)
+    assert 0 < (moving & (r > 0.16)).sum() < 0.005 * moving.sum()
+    far = env.scene.clearance(ro["next", "agents", "pose"][..., :2]) >= 0.2
+    assert r[moving & far].max() <= 0.2

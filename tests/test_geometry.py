@@ -18,6 +18,7 @@ from torchrl_gdq.envs.geometry import (
     wrap_angle,
 )
 from torchrl_gdq.envs.lidar import Lidar, lidar_angles
+from torchrl_gdq.envs.maps import Map
 
 INF = math.inf
 F64 = torch.float64
@@ -407,3 +408,20 @@ def test_compile_default_rule():
     assert not want(None, cuda, 10**6)
     assert want(True, cpu, 1) and not want(False, cpu, 10**6)
     assert not MultiRobotNavEnv(num_envs=2, n_robots=2).lidar.compile
+
+
+def test_segment_clearance_is_the_least_along_the_segment():
+    """A room [0, 4] x [0, 3] with a unit box at (2, 1.5): a segment passing 0.3 m above the
+    box reads 0.3, one through it reads the box's depth at its centre (-0.5), one whose end is
+    0.2 m from the right wall reads 0.2."""
+    scene = Map.from_dict(
+        {
+            "name": "box",
+            "bounds": [0, 0, 4, 3],
+            "boxes": [{"center": [2, 1.5], "size": [1, 1]}],
+            "starts": [[0.5, 0.5]],
+        }  # fmt: skip
+    ).scene(dtype=F64)
+    a = torch.tensor([[0.5, 2.3], [0.5, 1.5], [3.0, 0.5]], dtype=F64)
+    b = torch.tensor([[3.5, 2.3], [3.5, 1.5], [3.8, 0.5]], dtype=F64)
+    torch.testing.assert_close(scene.segment_clearance(a, b, 61), t(0.3, -0.5, 0.2))

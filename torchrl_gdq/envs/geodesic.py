@@ -57,15 +57,18 @@ class GeodesicField:
                 f"{spacing * math.sqrt(nx * ny / MAX_CELLS):.2f} m)"
             )
         f64 = torch.float64
-        self.origin = (
-            x0 + (x1 - x0 - (nx - 1) * spacing) / 2,
-            y0 + (y1 - y0 - (ny - 1) * spacing) / 2,
+        scene = map.scene(dtype=f64)
+        origin = torch.tensor(
+            [x0 + (x1 - x0 - (nx - 1) * spacing) / 2, y0 + (y1 - y0 - (ny - 1) * spacing) / 2],
+            dtype=f64,
         )
         self.spacing, self.shape = float(spacing), (nx, ny)
+        self.origin = origin  # centre of grid point (0, 0); cast to the query's dtype
+        self.top = torch.tensor([nx - 1, ny - 1], dtype=f64)  # the last grid point
         ix, iy = torch.meshgrid(torch.arange(nx), torch.arange(ny), indexing="ij")
         grid = torch.stack((ix, iy), -1).reshape(-1, 2)  # [nx * ny, 2] grid indices
-        points = self._point(grid.to(f64))
-        free = map.element_clearances(points).amin(-1) >= clearance
+        points = origin + grid.to(f64) * spacing
+        free = scene.clearance(points) >= clearance
         cell = torch.full((nx * ny,), -1, dtype=torch.int64)
         cell[free] = torch.arange(int(free.sum()))
         centres = points[free]
@@ -73,7 +76,6 @@ class GeodesicField:
             raise ValueError(f"map {map.name!r} has no free cell with clearance {clearance} m")
 
         rows, cols, lengths = [], [], []
-        t = torch.linspace(0, 1, 9, dtype=f64)[1:-1, None]  # points along each move
         for dx, dy in _MOVES:
             to = grid + torch.tensor([dx, dy])
             inside = (to[:, 0] >= 0) & (to[:, 0] < nx) & (to[:, 1] >= 0) & (to[:, 1] < ny)
@@ -81,11 +83,7 @@ class GeodesicField:
             b = (to[:, 0] * ny + to[:, 1])[inside]
             both = free[a] & free[b]
             a, b = a[both], b[both]
-            along = points[a].unsqueeze(0) * (1 - t.unsqueeze(-1)) + points[b] * t.unsqueeze(-1)
-            ok = (map.element_clearances(along.reshape(-1, 2)).amin(-1) >= clearance).reshape(
-                t.shape[0], -1
-            )
-            ok = ok.all(0)
+            ok = scene.segment_clearance(points[a], points[b], 9) >= clearance
             rows.append(cell[a[ok]])
             cols.append(cell[b[ok]])
             lengths.append(torch.full((int(ok.sum()),), spacing * math.hypot(dx, dy), dtype=f64))
@@ -100,20 +98,12 @@ class GeodesicField:
         near = torch.cdist(points, centres).min(-1)
         self.nearest, self.offset = near.indices, near.values.to(torch.float32)
 
-    def _point(self, index: Tensor) -> Tensor:
-        return torch.stack(
-            (
-                self.origin[0] + index[..., 0] * self.spacing,
-                self.origin[1] + index[..., 1] * self.spacing,
-            ),
-            -1,
-        )
-
     @classmethod
     def for_map(
         cls, map: Map, clearance: float = ROBOT_RADIUS, spacing: float = 0.1
     ) -> GeodesicField:
-        """The field of ``map`` (built once per map, clearance and spacing; a few seconds)."""
+        """The field of ``map``, built once per map, clearance and spacing (under a second for
+        the built-in maps)."""
         key = (json.dumps(map.to_dict(), sort_keys=True), float(clearance), float(spacing))
         if key not in _CACHE:
             _CACHE[key] = cls(map, clearance, spacing)
@@ -123,17 +113,16 @@ class GeodesicField:
         """This field with its tables on ``device`` (shared, not copied, where already there)."""
         out = object.__new__(GeodesicField)
         out.__dict__.update(self.__dict__)
-        for name in ("table", "nearest", "offset"):
+        for name in ("table", "nearest", "offset", "origin", "top"):
             setattr(out, name, getattr(self, name).to(device))
         return out
 
     def _corners(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """The four grid points around ``x`` ``[..., 2]`` (flat indices) and their bilinear
         weights, both ``[..., 4]``; points outside the grid read its edge."""
-        nx, ny = self.shape
-        origin = torch.tensor(self.origin, dtype=x.dtype, device=x.device)
-        top = torch.tensor([nx - 1, ny - 1], dtype=x.dtype, device=x.device)
-        u = torch.minimum(((x - origin) / self.spacing).clamp(min=0), top)
+        ny = self.shape[1]
+        top = self.top.to(x.dtype)
+        u = torch.minimum(((x - self.origin.to(x.dtype)) / self.spacing).clamp(min=0), top)
         lo = u.floor().minimum(top - 1)
         f = u - lo
         lo = lo.long()

@@ -257,6 +257,13 @@ class StaticScene:
             d = torch.minimum(d, sd.amin(-1))
         return d
 
+    def segment_clearance(self, a: Tensor, b: Tensor, samples: int) -> Tensor:
+        """``[...]``: the least :meth:`clearance` at ``samples`` evenly spaced points of the
+        segments from ``a`` to ``b`` (``[..., 2]``), both ends included."""
+        t = torch.linspace(0, 1, samples, dtype=a.dtype, device=a.device).unsqueeze(-1)
+        points = a.unsqueeze(-2) + t * (b - a).unsqueeze(-2)  # [..., samples, 2]
+        return self.clearance(points).amin(-1)
+
     def ray_distance(self, origin: Tensor, direction: Tensor) -> Tensor:
         """Reference (not optimised) distance along rays to the nearest static boundary."""
         t = ray_room_distance(origin, direction, self.bounds)

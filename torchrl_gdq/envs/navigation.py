@@ -795,9 +795,8 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         collision = self.collisions(self.pos)
         d = (self.goal - self.pos).norm(dim=-1)
         success = (d < self.goal_tolerance) & ~collision
-        if self._geodesic is not None:
-            d = self._progress_distance(self.pos)
-        reward = self.alpha * (self.dist - d) - self.step_penalty
+        progress = d if self._geodesic is None else self._geodesic.distance(self.pos, self.goal)
+        reward = self.alpha * (self.dist - progress) - self.step_penalty
         reward = torch.where(success, 1.0, reward)
         reward = torch.where(collision, -1.0, reward)
         self.epoch_step = self.epoch_step + 1
@@ -817,7 +816,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
             ),
         }
         renew = success | timeout
-        self.dist = d
+        self.dist = progress
         if bool(renew.any()):
             self._start_epochs(renew)
         self.pending_respawn = self.pending_respawn | collision
