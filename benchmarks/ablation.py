@@ -74,6 +74,11 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
         [GEODESIC, "algo.estimator_residual=true"],
     ),
     "residual": ("GDQ, V_G,i = V_i + the estimator's MLP", "gdq", ["algo.estimator_residual=true"]),
+    "no-estimator-target-geodesic": (
+        "GDQ, progress around obstacles, V_G' from the online estimator (no estimator target)",
+        "gdq",
+        [GEODESIC, "algo.estimator_target=false"],
+    ),
     "vg-online-geodesic": (
         "GDQ, progress around obstacles, V_G' fed by online V_i",
         "gdq",

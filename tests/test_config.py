@@ -133,7 +133,11 @@ def test_chosen_training_defaults_are_pinned():
     assert (e.eps_start, e.eps_end, e.anneal_frames) == (1.0, 0.01, 60_000)
     assert load_config(overrides=["env=coop_nav"]).exploration.eps_end == 0.05
     assert cfg.env.lidar_encoding == "inverse"
-    assert (cfg.env.progress, a.estimator_residual) == ("euclidean", False)  # the paper's
+    assert (cfg.env.progress, a.estimator_residual, a.estimator_target) == (
+        "euclidean",
+        False,
+        True,
+    )
     small = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[8]"])
     env = builders.make_env(small)
     loss, _ = builders.make_loss(small, builders.make_qnet(small, env), env)

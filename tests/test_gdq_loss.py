@@ -26,10 +26,11 @@ def reference(data: TensorDict, D: int, case: dict, hand) -> dict:
     G, alive, disc, weight = hand.transition(data, GAMMA)
     w, lf = case["w"], case["loss_function"]
     v_key = "v_next" if case["next_value_from"] == "target" else "v_next_online"
+    est_next = EST_TARGET if case["estimator_target"] else EST_ONLINE
 
     agent_losses, global_losses, priorities, targets = [], [], [], []
     for b, row in enumerate(agents):
-        vg_next = sum(c * a[v_key] for c, a in zip(EST_TARGET[0], row, strict=True)) + EST_TARGET[1]
+        vg_next = sum(c * a[v_key] for c, a in zip(est_next[0], row, strict=True)) + est_next[1]
         y = [
             G[b][i] + disc[b] * alive[b][i] * (w * vg_next + (1 - w) * a[v_key] + a["adv_next"])
             for i, a in enumerate(row)
@@ -63,6 +64,7 @@ def _gdq(stub_qnet, linear_mixer, D: int, case: dict) -> GDQLoss:
         gamma=GAMMA,
         agent_target=case["agent_target"],
         next_value_from=case["next_value_from"],
+        estimator_target=case["estimator_target"],
         global_value_weight=case["w"],
         team_reward=case["team"],
         global_termination=case["termination"],
@@ -72,9 +74,10 @@ def _gdq(stub_qnet, linear_mixer, D: int, case: dict) -> GDQLoss:
     est = loss.global_value_network_params["module"]
     est["coef"].data.copy_(torch.tensor(EST_ONLINE[0]))
     est["bias"].data.fill_(EST_ONLINE[1])
-    est_t = loss.target_global_value_network_params["module"]
-    est_t["coef"].data.copy_(torch.tensor(EST_TARGET[0]))
-    est_t["bias"].data.fill_(EST_TARGET[1])
+    if case["estimator_target"]:
+        est_t = loss.target_global_value_network_params["module"]
+        est_t["coef"].data.copy_(torch.tensor(EST_TARGET[0]))
+        est_t["bias"].data.fill_(EST_TARGET[1])
     if case["agent_target"]:
         tgt = loss.target_agent_network_params["module"]
         tgt["v_scale"].data.fill_(2.0)
@@ -87,6 +90,7 @@ ALL_TERMINAL = torch.tensor([[[True], [True]], [[False], [True]], [[False], [Fal
 BASE = dict(
     agent_target=True,
     next_value_from=None,
+    estimator_target=True,
     w=1.0,
     team="mean",
     termination="survival",
@@ -123,6 +127,7 @@ CASES = {
     "D2-half-target-V-PER": dict(
         D=2, terminated=ALL_TERMINAL, steps=[[3], [1], [3]], w=0.5, weight=[1.0, 0.3, 0.6]
     ),
+    "D2-online-estimator-terminal": dict(D=2, terminated=SOME_TERMINAL, estimator_target=False),
     "D1-all-n3": dict(D=1, terminated=ALL_TERMINAL, steps=[[3], [3], [3]], termination="all"),
 }
 
@@ -294,6 +299,21 @@ def test_next_global_value_comes_from_target_estimator(updater, make_batch):
     )
     for key, value in loss.target_global_value_network_params.items(True, True):
         torch.testing.assert_close(value.data, expected[key].data)
+
+
+def test_without_estimator_target_the_online_estimator_bootstraps(make_batch):
+    loss = _real_loss(estimator_target=False)
+    assert "target_global_value_network_params" not in dict(loss.named_children())
+    data = make_batch(8, 3, 2, K, obs_features=6)
+    before = loss(data.clone())
+    with torch.no_grad():  # move the online estimator: V_G' follows it at once
+        for p in loss.global_value_network_params.values(True, True):
+            p.add_(torch.randn_like(p))
+    after = loss(data.clone())
+    assert after["next_global_value_mean"] != before["next_global_value_mean"]
+    assert after["loss_agents"] != before["loss_agents"]
+    estimator = list(loss.global_value_network_params.values(True, True))
+    assert all(g is None for g in _grads(after["loss_agents"], estimator))
 
 
 def test_agent_target_network_is_used_and_updated(make_batch):

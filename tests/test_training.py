@@ -91,6 +91,21 @@ def test_tiny_run_flat_actions(tmp_path, algo):
     assert all(math.isfinite(v) for k, v in trainer.history[-1].items() if k.startswith("loss/"))
 
 
+@pytest.mark.parametrize(
+    "algo, switches",
+    [("gdq", ["algo.estimator_target=false"]), ("iql", [])],
+)
+def test_tiny_run_without_target_networks(tmp_path, algo, switches):
+    """No target copy at all (the paper's robots; GDQ also without the estimator's): no updater,
+    and training still moves every network."""
+    trainer = Trainer(_cfg(*NAV, f"algo={algo}", "algo.agent_target=false", *switches), tmp_path)
+    assert trainer.target_updater is None
+    before = [p.detach().clone() for p in trainer.loss_module.parameters()]
+    trainer.train()
+    after = list(trainer.loss_module.parameters())
+    assert all(not torch.equal(a, b) for a, b in zip(after, before, strict=True))
+
+
 def _weights(trainer: Trainer) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in trainer.loss_module.state_dict().items()}
 

@@ -60,6 +60,9 @@ class GDQLoss(BranchingQLossBase):
             detached. Defaults to ``True``.
         next_value_from: ``"target"`` or ``"online"``: the agent network whose ``V_i(s')``
             feeds ``f_c'`` and ``V_part``. Defaults to ``"target"`` when ``agent_target``.
+        estimator_target: the estimator's own target copy computes ``f_c'`` (the paper).
+            ``False``: the online estimator, detached (torchrl's ``delay_value=False``).
+            Defaults to ``True``.
         global_value_weight: ``w`` in ``V_part``; ``1.0`` is the paper. Defaults to ``1.0``.
         team_reward: ``"mean"`` or ``"sum"`` of the ``G_i`` for ``R``. Defaults to ``"mean"``.
         global_termination: ``M`` in the estimator target: ``"survival"`` =
@@ -125,6 +128,7 @@ class GDQLoss(BranchingQLossBase):
         gamma: float = 0.99,
         agent_target: bool = True,
         next_value_from: Literal["target", "online"] | None = None,
+        estimator_target: bool = True,
         global_value_weight: float = 1.0,
         team_reward: Literal["mean", "sum"] = "mean",
         global_termination: Literal["survival", "all", "none"] = "survival",
@@ -158,11 +162,14 @@ class GDQLoss(BranchingQLossBase):
                 f"out_keys=['state_value']), got {type(global_value_network).__name__}."
             )
         self.next_value_from = next_value_from
+        self.estimator_target = bool(estimator_target)
         self.global_value_weight = float(global_value_weight)
         self.team_reward = team_reward
         self.global_termination = global_termination
         self.convert_to_functional(
-            global_value_network, "global_value_network", create_target_params=True
+            global_value_network,
+            "global_value_network",
+            create_target_params=self.estimator_target,
         )
 
     def _global_value(self, agent_values: torch.Tensor, params: TensorDictParams) -> torch.Tensor:

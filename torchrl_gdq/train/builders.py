@@ -234,7 +234,9 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
     :class:`~torchrl_gdq.objectives.BranchingDQNLoss`; ``vdn`` / ``qmix``:
     :class:`~torchrl_gdq.objectives.BranchingMixerDQNLoss` over torchrl's ``VDNMixer`` /
     ``QMixer`` (on the env's ``"state"``). The updater is torchrl's ``SoftUpdate`` (``algo.tau``)
-    or ``HardUpdate`` (``algo.hard_update_interval``) over every target network of the loss.
+    or ``HardUpdate`` (``algo.hard_update_interval``) over every target network of the loss,
+    ``None`` when the loss has none (``algo.agent_target=false`` and, for GDQ,
+    ``algo.estimator_target=false``).
 
     Returns:
         ``(loss_module, target_updater)``.
@@ -270,6 +272,7 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
             team_reward=a.team_reward,
             global_termination=a.global_termination,
             next_value_from=None if a.next_value_from == "auto" else a.next_value_from,
+            estimator_target=a.estimator_target,
             **common,
         )
     elif a.name == "iql":
@@ -292,7 +295,9 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
         if termination == "auto":
             termination = "survival" if a.name == "qmix" else "agents"
         loss = BranchingMixerDQNLoss(qnet, mixer, termination=termination, **common)
-    if a.target_update == "soft":
+    if not any(name.startswith("target_") for name, _ in loss.named_children()):
+        updater = None
+    elif a.target_update == "soft":
         updater = SoftUpdate(loss, tau=a.tau)
     else:
         updater = HardUpdate(loss, value_network_update_interval=a.hard_update_interval)

@@ -246,7 +246,8 @@ class Trainer:
         self.optimizer.step()
         self.scheduler.step()
         self.buffer.update_tensordict_priority(sample)
-        self.target_updater.step()
+        if self.target_updater is not None:
+            self.target_updater.step()
         self.updates += 1
         stats = {k: v.detach() for k, v in out.items()}
         stats["grad_norm"] = gn.detach()
