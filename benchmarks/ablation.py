@@ -74,6 +74,11 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
         [GEODESIC, "algo.estimator_residual=true"],
     ),
     "residual": ("GDQ, V_G,i = V_i + the estimator's MLP", "gdq", ["algo.estimator_residual=true"]),
+    "w0.5-geodesic": (
+        "GDQ, progress around obstacles, half V_G,i' half V_i' (w=0.5)",
+        "gdq",
+        [GEODESIC, "algo.global_value_weight=0.5"],
+    ),
     "no-estimator-target-geodesic": (
         "GDQ, progress around obstacles, V_G' from the online estimator (no estimator target)",
         "gdq",
