@@ -74,6 +74,17 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
         [GEODESIC, "algo.estimator_residual=true"],
     ),
     "residual": ("GDQ, V_G,i = V_i + the estimator's MLP", "gdq", ["algo.estimator_residual=true"]),
+    "equivariant-geodesic": (
+        "GDQ, progress around obstacles, one estimator MLP shared by the robots over "
+        "(V_i, mean of the others' V_j)",
+        "gdq",
+        [GEODESIC, "algo.estimator_equivariant=true"],
+    ),
+    "equivariant": (
+        "GDQ, one estimator MLP shared by the robots over (V_i, mean of the others' V_j)",
+        "gdq",
+        ["algo.estimator_equivariant=true"],
+    ),
     "w0.5-geodesic": (
         "GDQ, progress around obstacles, half V_G,i' half V_i' (w=0.5)",
         "gdq",

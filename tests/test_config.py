@@ -133,8 +133,9 @@ def test_chosen_training_defaults_are_pinned():
     assert (e.eps_start, e.eps_end, e.anneal_frames) == (1.0, 0.01, 60_000)
     assert load_config(overrides=["env=coop_nav"]).exploration.eps_end == 0.05
     assert cfg.env.lidar_encoding == "inverse"
-    assert (cfg.env.progress, a.estimator_residual, a.estimator_target) == (
-        "euclidean",
+    assert cfg.env.progress == "euclidean"  # the paper's reward
+    assert (a.estimator_residual, a.estimator_equivariant, a.estimator_target) == (
+        False,
         False,
         True,
     )
@@ -150,3 +151,23 @@ def test_chosen_training_defaults_are_pinned():
         assert mixed.algo.mixer_termination == "auto"
         loss, _ = builders.make_loss(mixed, builders.make_qnet(mixed, env), env)
         assert loss.termination == termination
+
+
+def test_estimator_switches_reach_the_loss():
+    from torchrl_gdq.train import builders
+
+    cfg = load_config(
+        overrides=[
+            "env.n_robots=3",
+            "env.num_envs=2",
+            "model.num_cells=[8]",
+            "algo.estimator_equivariant=true",
+            "algo.estimator_residual=true",
+            "algo.estimator_target=false",
+        ]
+    )
+    env = builders.make_env(cfg)
+    loss, updater = builders.make_loss(cfg, builders.make_qnet(cfg, env), env)
+    mixer = loss.global_value_network.module
+    assert mixer.equivariant and mixer.residual and mixer.per_agent
+    assert not loss.estimator_target and updater._target_names == ["target_agent_network_params"]

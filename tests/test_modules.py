@@ -467,3 +467,40 @@ def test_residual_global_value_mixer_starts_at_the_robots_values(per_agent):
     opt.zero_grad()
     mixer(v).square().sum().backward()
     assert mixer.net[0].weight.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("per_agent", [True, False])
+def test_equivariant_global_value_mixer(per_agent):
+    """``equivariant=True``: one MLP of 2 inputs for every robot, V_G,i = f(V_i, mean_{j != i} V_j)
+    by hand; permuting the robots permutes V_G,i (and leaves the joint mean alone)."""
+    torch.manual_seed(0)
+    mixer = GlobalValueMixer(3, per_agent=per_agent, equivariant=True)
+    linears = [m for m in mixer.modules() if isinstance(m, nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in linears] == [(2, 64), (64, 64), (64, 1)]
+    v = torch.tensor([[[1.0], [-2.0], [4.0]], [[0.5], [0.5], [3.5]]])
+
+    def f(own: float, others: float) -> torch.Tensor:
+        x = torch.tensor([own, others])
+        for j, m in enumerate(linears):
+            x = x @ m.weight.T + m.bias
+            x = x.clamp_min(0) if j < 2 else x
+        return x
+
+    by_hand = torch.stack(
+        [
+            torch.cat([f(row[i], (sum(row) - row[i]) / 2) for i in range(3)])
+            for row in v[..., 0].tolist()
+        ]
+    )  # [2, 3]
+    expected = by_hand.unsqueeze(-1) if per_agent else by_hand.mean(-1, keepdim=True)
+    torch.testing.assert_close(mixer(v), expected)
+    perm = torch.tensor([2, 0, 1])
+    permuted = mixer(v[:, perm])
+    torch.testing.assert_close(permuted, mixer(v)[:, perm] if per_agent else mixer(v))
+    residual = GlobalValueMixer(3, per_agent=per_agent, equivariant=True, residual=True)
+    torch.testing.assert_close(residual(v), v if per_agent else v.mean(-2))
+
+
+def test_equivariant_global_value_mixer_needs_two_robots():
+    with pytest.raises(ValueError, match="n_agents >= 2, got 1"):
+        GlobalValueMixer(1, equivariant=True)

@@ -93,7 +93,7 @@ def test_tiny_run_flat_actions(tmp_path, algo):
 
 @pytest.mark.parametrize(
     "algo, switches",
-    [("gdq", ["algo.estimator_target=false"]), ("iql", [])],
+    [("gdq", ["algo.estimator_target=false", "algo.estimator_equivariant=true"]), ("iql", [])],
 )
 def test_tiny_run_without_target_networks(tmp_path, algo, switches):
     """No target copy at all (the paper's robots; GDQ also without the estimator's): no updater,

@@ -29,12 +29,20 @@ class GlobalValueMixer(Mixer):
     estimator then starts as the robots' own values (IQL's target) and learns what the
     others' values add to them.
 
+    ``equivariant=True`` shares one MLP between the robots: ``V_G,i = f_c(V_i, mean_{j != i} V_j)``
+    (the joint value is the mean of the ``V_G,i``). The estimator then cannot weigh each other
+    robot on its own, and permuting the robots permutes its outputs. With one input per robot,
+    the free MLP learned small weights of either sign on the others' values that averaged
+    to nothing (``docs/gdq-stability.md`` section 12).
+
     Args:
         n_agents: number of agents ``N``.
 
     Keyword Args:
         per_agent: one output per agent instead of one joint value. Defaults to ``False``.
         residual: ``V_i`` (or their mean) plus the MLP's output. Defaults to ``False``.
+        equivariant: one MLP for every robot, over its own value and the mean of the others'
+            (needs ``n_agents >= 2``). Defaults to ``False``.
         num_cells: hidden widths. Defaults to ``(64, 64)``.
         activation_class: hidden activation. Defaults to ``nn.ReLU``.
         device: where the parameters live.
@@ -60,6 +68,7 @@ class GlobalValueMixer(Mixer):
         *,
         per_agent: bool = False,
         residual: bool = False,
+        equivariant: bool = False,
         num_cells: Sequence[int] = (64, 64),
         activation_class: type[nn.Module] = nn.ReLU,
         device: DEVICE_TYPING | None = None,
@@ -67,18 +76,25 @@ class GlobalValueMixer(Mixer):
         super().__init__(
             n_agents=n_agents, needs_state=False, state_shape=torch.Size([]), device=device
         )
+        if equivariant and n_agents < 2:
+            raise ValueError(
+                f"GlobalValueMixer(equivariant=True) reads the other robots' mean value and needs "
+                f"n_agents >= 2, got {n_agents}."
+            )
         layers: list[nn.Module] = []
-        in_features = n_agents
+        in_features = 2 if equivariant else n_agents
         for cells in num_cells:
             layers += [nn.Linear(in_features, cells, device=device), activation_class()]
             in_features = cells
-        layers.append(nn.Linear(in_features, n_agents if per_agent else 1, device=device))
+        out_features = 1 if equivariant or not per_agent else n_agents
+        layers.append(nn.Linear(in_features, out_features, device=device))
         if residual:
             nn.init.zeros_(layers[-1].weight)
             nn.init.zeros_(layers[-1].bias)
         self.net = nn.Sequential(*layers)
         self.per_agent = per_agent
         self.residual = residual
+        self.equivariant = equivariant
 
     def forward(self, state_value: torch.Tensor) -> torch.Tensor:
         """``[*B, N, 1]`` -> ``[*B, 1]`` (torchrl's checks), or ``[*B, N, 1]`` with ``per_agent``."""
@@ -97,8 +113,14 @@ class GlobalValueMixer(Mixer):
         The argument keeps torchrl's ``Mixer.mix`` name; here it holds the ``V_i`` (``state`` is
         unused).
         """
-        v = chosen_action_value.squeeze(-1)
-        out = self.net(v)
+        v = chosen_action_value.squeeze(-1)  # [*B, N]
+        if self.equivariant:
+            others = (v.sum(-1, keepdim=True) - v) / (self.n_agents - 1)
+            out = self.net(torch.stack((v, others), dim=-1)).squeeze(-1)  # [*B, N]
+            if not self.per_agent:
+                out = out.mean(-1, keepdim=True)
+        else:
+            out = self.net(v)
         if self.residual:
             out = out + (v if self.per_agent else v.mean(-1, keepdim=True))
         return out.unsqueeze(-1) if self.per_agent else out

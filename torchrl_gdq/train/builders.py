@@ -260,6 +260,7 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
                 cfg.env.n_robots,
                 per_agent=a.estimator_output == "per_agent",
                 residual=a.estimator_residual,
+                equivariant=a.estimator_equivariant,
                 device=cfg.device,
             ),
             in_keys=[(GROUP, "state_value")],

@@ -96,6 +96,8 @@ class AlgoConfig:
     estimator_output: Literal["joint", "per_agent"] = "per_agent"
     # V_G = V_i (or their mean) + the estimator's MLP, whose output layer starts at zero
     estimator_residual: bool = False
+    # one MLP shared by the robots over (V_i, mean of the others' V_j) instead of one over all V_j
+    estimator_equivariant: bool = False
     estimator_target: bool = True  # V_G' from the estimator's target copy (the paper), or online
     team_reward: Literal["mean", "sum"] = "mean"
     global_termination: Literal["survival", "all", "none"] = "survival"
