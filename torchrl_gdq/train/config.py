@@ -468,6 +468,8 @@ ADDED_KEYS: dict[str, dict[str, Any]] = {
         "estimator_output": "joint",
         "mixer_termination": "agents",
         "estimator_residual": False,
+        "estimator_equivariant": False,
+        "estimator_target": True,
     },
 }
 

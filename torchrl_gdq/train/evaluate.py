@@ -88,6 +88,18 @@ def load_policy(checkpoint: str | Path, device: str | None = None):
         True
     """
     from torchrl_gdq.train import builders
+
+    cfg, qnet, _ = load_trained(checkpoint, device)
+    return cfg, builders.make_policy(qnet, None)
+
+
+def load_trained(checkpoint: str | Path, device: str | None = None):
+    """The config, robots' Q-network and loss module (online and target weights) of a checkpoint.
+
+    Returns:
+        ``(cfg, qnet, loss_module)``; ``qnet`` holds the loss module's online robot weights.
+    """
+    from torchrl_gdq.train import builders
     from torchrl_gdq.train.checkpoint import load_checkpoint
     from torchrl_gdq.train.config import saved_config
 
@@ -98,7 +110,7 @@ def load_policy(checkpoint: str | Path, device: str | None = None):
     loss, _ = builders.make_loss(cfg, qnet, env)
     loss.load_state_dict(state["loss_module"])
     env.close(raise_if_closed=False)  # a pettingzoo SerialEnv that never started
-    return cfg, builders.make_policy(qnet, None)
+    return cfg, qnet, loss
 
 
 def evaluate_checkpoint(
