@@ -76,7 +76,7 @@ def main() -> None:
         values = visited_values(cfg, qnet, args.steps, args.num_envs)
         s = summary(estimator_jacobian(loss, values))
         print(
-            f"| {Path(run).name} | {cfg.env.n_robots} | {cfg.algo.estimator_equivariant} | "
+            f"| {Path(run).parent.name}/{Path(run).name} | {cfg.env.n_robots} | {cfg.algo.estimator_equivariant} | "
             f"{values.shape[0]} | {s['own']:.3f} ± {s['own_std']:.3f} | {s['others_abs']:.3f} | "
             f"{s['others_signed']:+.3f} | {s['others_abs_sum']:.3f} | {s['row_norm_median']:.3f} |"
         )
