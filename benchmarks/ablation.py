@@ -28,6 +28,7 @@ from pathlib import Path
 # slug -> (label, algo, overrides of the chosen defaults)
 JOINT = "algo.estimator_output=joint"
 GEODESIC = "env.progress=geodesic"  # the progress reward measured around the obstacles
+REACH = (80, 90, 95)  # success thresholds whose first passage is timed (the issue's goals)
 ROWS: dict[str, tuple[str, str, list[str]]] = {
     "defaults": ("GDQ, chosen defaults (one V_G,i per robot, w=1)", "gdq", []),
     "iql": ("IQL (independent dueling DDQN)", "iql", []),
@@ -209,7 +210,7 @@ def summarise_run(run_dir: Path, marks: list[float], frame_marks=(),
                   plateau: tuple[float, float] | None = None) -> dict[str, float]:  # fmt: skip
     """One finished run: success at the time marks (s) and the frame marks (env steps: fair
     when the machine's load varied), the mean success over the ``plateau`` window (s), first
-    time at 80 / 90 %, peak, final, drop, final collisions, frames, and the unseen-map
+    time at 80 / 90 / 95 %, peak, final, drop, final collisions, frames, and the unseen-map
     evaluation."""
     curve = _curve(run_dir)
     result = json.loads((run_dir / "result.json").read_text())
@@ -220,7 +221,7 @@ def summarise_run(run_dir: Path, marks: list[float], frame_marks=(),
     out.update({f"success@{f / 1e3:g}k": _at(curve, f, "frames") for f in frame_marks})
     if plateau is not None:
         out["plateau"] = _mean_between(curve, *plateau)
-    for threshold in (80, 90):
+    for threshold in REACH:
         out[f"t{threshold}_s"], out[f"frames{threshold}"] = _first_reach(curve, threshold)
     out.update(
         peak=peak,

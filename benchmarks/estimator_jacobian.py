@@ -12,6 +12,7 @@ robots that average to zero add noise to every robot target. Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import torch
@@ -23,7 +24,7 @@ from torchrl_gdq.train.evaluate import load_trained
 @torch.no_grad()
 def visited_values(cfg, qnet, steps: int, num_envs: int) -> torch.Tensor:
     """The online robots' ``V_i(s)`` along a greedy rollout on the training map: ``[P, N, 1]``."""
-    cfg.env.num_envs = num_envs
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, num_envs=num_envs))
     env = builders.make_env(cfg, train=True, seed=2024)
     td = env.rollout(steps, builders.make_policy(qnet, None), break_when_any_done=False)
     return td["agents", "state_value"].reshape(-1, cfg.env.n_robots, 1)
@@ -75,8 +76,9 @@ def main() -> None:
             raise SystemExit(f"{run}: a {cfg.algo.name} run has no estimator; give GDQ runs.")
         values = visited_values(cfg, qnet, args.steps, args.num_envs)
         s = summary(estimator_jacobian(loss, values))
+        name = f"{Path(run).parent.name}/{Path(run).name}"
         print(
-            f"| {Path(run).parent.name}/{Path(run).name} | {cfg.env.n_robots} | {cfg.algo.estimator_equivariant} | "
+            f"| {name} | {cfg.env.n_robots} | {cfg.algo.estimator_equivariant} | "
             f"{values.shape[0]} | {s['own']:.3f} ± {s['own_std']:.3f} | {s['others_abs']:.3f} | "
             f"{s['others_signed']:+.3f} | {s['others_abs_sum']:.3f} | {s['row_norm_median']:.3f} |"
         )

@@ -1,7 +1,8 @@
 """Learning speed on the navigation `train` map, then greedy evaluation on the unseen `test` map.
 
 For each algorithm x robot count x seed, train for a wall-clock budget and report the time and
-env steps until the 100-epoch training success first reaches 80 % and 90 %, the peak and final
+env steps until the 100-epoch training success first reaches 80 %, the time to 90 % and 95 % (and
+in how many seeds), the peak and final
 success, the drop after the peak, and the unseen-map evaluation (success %, reward, steps,
 collision %), mean ± std over seeds. The runs are the algorithm rows of
 ``benchmarks/ablation.py`` (``defaults`` is GDQ with the chosen defaults) in the same results
@@ -28,18 +29,23 @@ ROW_OF = {"gdq": "defaults", "iql": "iql", "vdn": "vdn", "qmix": "qmix"}
 GEODESIC_ROW_OF = {algo: ("geodesic" if algo == "gdq" else f"{algo}-geodesic") for algo in ROW_OF}
 
 
+def _reached(runs: list[dict[str, float]], threshold: int) -> list[str]:
+    """The mean ± std time to ``threshold`` % over the seeds that reached it, and how many did."""
+    hits = sum(math.isfinite(r[f"t{threshold}_s"]) for r in runs)
+    return [pm([r[f"t{threshold}_s"] for r in runs], 0), f"{hits}/{len(runs)}"]
+
+
 def table(summaries: dict[tuple[str, int], list[dict[str, float]]]) -> str:
     """Markdown, one row per algorithm x robot count, mean ± std over seeds."""
     head = ["algo", "N", "seeds", "t80 (s)", "frames to 80 % (k)", "t90 (s)", "reached 90 %",
-            "peak %", "final %", "drop after peak", "frames (k)", "unseen success %",
-            "unseen reward", "unseen steps", "unseen coll. %"]  # fmt: skip
+            "t95 (s)", "reached 95 %", "peak %", "final %", "drop after peak", "frames (k)",
+            "unseen success %", "unseen reward", "unseen steps", "unseen coll. %"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     algo_of = {row: algo for rows in (ROW_OF, GEODESIC_ROW_OF) for algo, row in rows.items()}
     for (row, n), runs in summaries.items():
-        reached = sum(math.isfinite(r["t90_s"]) for r in runs)
         cells = [algo_of[row], str(n), str(len(runs)), pm([r["t80_s"] for r in runs], 0),
-                 pm([r["frames80"] / 1e3 for r in runs], 0), pm([r["t90_s"] for r in runs], 0),
-                 f"{reached}/{len(runs)}", pm([r["peak"] for r in runs]),
+                 pm([r["frames80"] / 1e3 for r in runs], 0), *_reached(runs, 90),
+                 *_reached(runs, 95), pm([r["peak"] for r in runs]),
                  pm([r["final"] for r in runs]), pm([r["drop"] for r in runs]),
                  pm([r["frames"] / 1e3 for r in runs], 0), pm([r["unseen_success"] for r in runs]),
                  pm([r["unseen_reward"] for r in runs]), pm([r["unseen_steps"] for r in runs], 0),

@@ -60,6 +60,7 @@ def test_summary_marks_peak_drop_and_first_reach(tmp_path):
     assert s["success@31k"] == 85.0 and math.isnan(s["success@100k"])  # at 31k env steps
     assert math.isnan(s["success@900s"])  # the run ended before 15 minutes
     assert (s["t80_s"], s["frames80"], s["t90_s"], s["frames90"]) == (290, 3e4, 310, 3.2e4)
+    assert math.isnan(s["t95_s"]) and math.isnan(s["frames95"])  # the peak is 92 %
     assert (s["peak"], s["final"], s["drop"], s["collision"]) == (92.0, 70.0, 22.0, 25.0)
     assert s["unseen_success"] == 70.0 and s["unseen_steps"] == 200.0
 
@@ -77,7 +78,7 @@ def test_tables_average_over_seeds(tmp_path):
     assert "| success % at 5 min | mean success % over 0-5 min | peak % |" in md
     assert "| 4 | 2 | 70.0 ± 14.1 | 60.0 ± 7.1 |" in md  # (50 + 60) / 2 and (50 + 80) / 2
     speed = learning_speed.table(summaries)
-    assert "| gdq | 4 | 2 | 300 | 30 | - | 0/2 | 70.0 ± 14.1 |" in speed  # one seed reached 80
+    assert "| gdq | 4 | 2 | 300 | 30 | - | 0/2 | - | 0/2 | 70.0 ± 14.1 |" in speed  # one reached 80
     ablation.plot(tmp_path, ["defaults"], [4], tmp_path / "a.png")
     assert (tmp_path / "a.png").stat().st_size > 1000
 
@@ -95,8 +96,9 @@ def test_learning_speed_reads_the_geodesic_rows(tmp_path, capsys):
     argv = ["--report-only", "--algos", "iql", "--robots", "4", "--results", str(tmp_path)]
     learning_speed.main([*argv, "--progress", "geodesic"])
     geodesic = (tmp_path / "learning_speed_geodesic.md").read_text()
-    assert "| iql | 4 | 1 | 300 | 30 | - | 0/1 | 85.0 |" in geodesic
+    assert "| iql | 4 | 1 | 300 | 30 | - | 0/1 | - | 0/1 | 85.0 |" in geodesic
     learning_speed.main(argv)
     assert (
-        "| iql | 4 | 1 | - | - | - | 0/1 | 40.0 |" in (tmp_path / "learning_speed.md").read_text()
+        "| iql | 4 | 1 | - | - | - | 0/1 | - | 0/1 | 40.0 |"
+        in (tmp_path / "learning_speed.md").read_text()
     )

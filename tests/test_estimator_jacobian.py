@@ -9,7 +9,12 @@ from tensordict.nn import TensorDictModule
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from estimator_jacobian import estimator_jacobian, summary  # noqa: E402
 
-from torchrl_gdq import DuelingQModule, GDQLoss, GlobalValueMixer, MultiAgentDuelingNet  # noqa: E402
+from torchrl_gdq import (  # noqa: E402
+    DuelingQModule,
+    GDQLoss,
+    GlobalValueMixer,
+    MultiAgentDuelingNet,
+)
 
 
 def _loss(n: int = 3) -> GDQLoss:
