@@ -3,13 +3,17 @@
 Every row x robot count x seed is a resumable sweep run (``torchrl_gdq.bench.sweep``) trained for
 a wall-clock budget on the `train` map and evaluated greedily on the unseen `test` map. The table
 gives, mean ± std over seeds, the 100-epoch training success at fixed times (``--marks``), the
-peak and final success, the drop after the peak, final collisions, frames, and the unseen-map
-success; a plot shows the success curves (mean over seeds) per robot count.
+peak and final success, the drop after the peak, the decline of the 3-minute means, final
+collisions, frames, and the unseen-map success; a plot shows the success curves (mean over
+seeds) per robot count. ``--compare`` adds each row's difference to reference rows, with
+bootstrap CIs over the seeds (``compare.md``).
 
     python benchmarks/ablation.py --robots 2 4 --seeds 0 1 2 --budget 900 --marks 300 900
     python benchmarks/ablation.py --rows defaults iql joint --budget 300 --marks 300
     python benchmarks/ablation.py --list            # the rows and their overrides
     python benchmarks/ablation.py --report-only     # tables and plot from finished runs
+    python benchmarks/ablation.py --report-only --rows geodesic --compare iql-geodesic \
+        vdn-geodesic --plateau 300 900             # GDQ against IQL and VDN, 5-15 min means
 
 Runs go two at a time (one torch thread each); rerunning the same command skips finished runs
 and continues killed ones from their last checkpoint.
@@ -29,6 +33,7 @@ from pathlib import Path
 JOINT = "algo.estimator_output=joint"
 GEODESIC = "env.progress=geodesic"  # the progress reward measured around the obstacles
 REACH = (80, 90, 95)  # success thresholds whose first passage is timed (the issue's goals)
+DECLINE_WINDOW_S = 180.0  # the span of the success means whose best and last are compared
 ROWS: dict[str, tuple[str, str, list[str]]] = {
     "defaults": ("GDQ, chosen defaults (one V_G,i per robot, w=1)", "gdq", []),
     "iql": ("IQL (independent dueling DDQN)", "iql", []),
@@ -206,12 +211,26 @@ def _first_reach(curve: list[dict[str, float]], threshold: float) -> tuple[float
     return math.nan, math.nan
 
 
+def _decline(curve: list[dict[str, float]], window: float) -> float:
+    """How far the mean success over the run's last ``window`` s lies below the best mean over
+    any ``window`` s of it: a sustained decline after the peak. ``peak - final`` compares the
+    extreme and the last of a few hundred noisy 100-epoch windows, and is mostly their noise on
+    a flat plateau; nan if the run is shorter than ``window``."""
+    points = [(r["time_s"], r["train/success"]) for r in curve if math.isfinite(r["train/success"])]
+    means = [
+        statistics.mean(s for u, s in points if t - window < u <= t)
+        for t, _ in points
+        if t >= window
+    ]
+    return max(means) - means[-1] if means else math.nan
+
+
 def summarise_run(run_dir: Path, marks: list[float], frame_marks=(),
                   plateau: tuple[float, float] | None = None) -> dict[str, float]:  # fmt: skip
     """One finished run: success at the time marks (s) and the frame marks (env steps: fair
     when the machine's load varied), the mean success over the ``plateau`` window (s), first
-    time at 80 / 90 / 95 %, peak, final, drop, final collisions, frames, and the unseen-map
-    evaluation."""
+    time at 80 / 90 / 95 %, peak, final, drop (peak - final), decline (of the
+    ``DECLINE_WINDOW_S`` means), final collisions, frames, and the unseen-map evaluation."""
     curve = _curve(run_dir)
     result = json.loads((run_dir / "result.json").read_text())
     success = [r["train/success"] for r in curve if math.isfinite(r["train/success"])]
@@ -227,6 +246,7 @@ def summarise_run(run_dir: Path, marks: list[float], frame_marks=(),
         peak=peak,
         final=final,
         drop=peak - final,
+        decline=_decline(curve, DECLINE_WINDOW_S),
         collision=curve[-1]["train/collision"] if curve else math.nan,
         frames=float(result["frames"]),
         train_time_s=float(result["train_time_s"]),
@@ -273,6 +293,9 @@ def pm(values: list[float], digits: int = 1) -> str:
     return f"{statistics.mean(vals):.{digits}f} ± {statistics.stdev(vals):.{digits}f}"
 
 
+DECLINE_HEAD = f"decline of {DECLINE_WINDOW_S / 60:g}-min means"
+
+
 def table(summaries: dict[tuple[str, int], list[dict[str, float]]], marks: list[float],
           frame_marks=(), plateau: tuple[float, float] | None = None) -> str:  # fmt: skip
     """Markdown, one row per (row, N): mean ± std over seeds."""
@@ -283,16 +306,54 @@ def table(summaries: dict[tuple[str, int], list[dict[str, float]]], marks: list[
         window = [f"mean success % over {plateau[0] / 60:g}-{plateau[1] / 60:g} min"]
     head = ["row", "N", "seeds", *[f"success % at {m / 60:g} min" for m in marks],
             *[f"success % at {f / 1e3:g}k steps" for f in frame_marks], *window, "peak %",
-            "final %", "drop after peak", "final coll. %", "frames (k)", "unseen success %",
+            "final %", "drop after peak", DECLINE_HEAD, "final coll. %", "frames (k)", "unseen success %",
             "unseen coll. %"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for (slug, n), runs in summaries.items():
         cells = [ROWS[slug][0], str(n), str(len(runs))]
         cells += [pm([r[c] for r in runs]) for c in cols]
-        cells += [pm([r[k] for r in runs]) for k in ("peak", "final", "drop", "collision")]
+        cells += [pm([r[k] for r in runs]) for k in ("peak", "final", "drop", "decline")]
+        cells += [pm([r["collision"] for r in runs])]
         cells += [pm([r["frames"] / 1e3 for r in runs], 0)]
         cells += [pm([r[k] for r in runs]) for k in ("unseen_success", "unseen_collision")]
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def compare(summaries: dict[tuple[str, int], list[dict[str, float]]], references: list[str],
+            metric: str) -> str:  # fmt: skip
+    """Markdown, each row against each reference row at the same N on ``metric`` (a summary
+    key): both means over seeds, their difference with its 95 % bootstrap CI, and the
+    probability that a seed of the row beats a seed of the reference (rliable's probability
+    of improvement) with its CI; the seeds of each row are resampled independently. The CIs
+    need 2 seeds on each side."""
+    import numpy as np
+
+    from torchrl_gdq.bench import stats
+
+    head = ["row", "reference", "N", "seeds", "row %", "reference %", "difference [95 % CI]",
+            "P(row > reference) [95 % CI]"]  # fmt: skip
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for ref in references:
+        for (slug, n), runs in summaries.items():
+            if slug == ref or (ref, n) not in summaries:
+                continue
+            x = [r[metric] for r in runs if math.isfinite(r[metric])]
+            y = [r[metric] for r in summaries[(ref, n)] if math.isfinite(r[metric])]
+            if not x or not y:
+                continue
+            diff, poi = "-", "-"
+            if len(x) > 1 and len(y) > 1:
+                points, cis = stats.interval_estimates(
+                    {"d": (x, y)}, lambda a, b: np.array([a.mean() - b.mean()])
+                )
+                (lo,), (hi,) = cis["d"]
+                diff = f"{points['d'][0]:+.1f} [{lo:+.1f}, {hi:+.1f}]"
+                p, p_lo, p_hi = stats.probability_of_improvement(x, y)
+                poi = f"{p:.2f} [{p_lo:.2f}, {p_hi:.2f}]"
+            cells = [ROWS[slug][0], ROWS[ref][0], str(n), f"{len(x)} / {len(y)}", pm(x), pm(y),
+                     diff, poi]  # fmt: skip
+            lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -339,13 +400,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frame-marks", nargs="*", type=float, default=[], help="env steps")
     p.add_argument("--plateau", nargs=2, type=float, metavar=("START", "END"),
                    help="also the mean success over START-END seconds of training")  # fmt: skip
+    p.add_argument("--compare", nargs="+", default=[], metavar="ROW",
+                   help="also each row against these rows (compare.md), on the --plateau mean "
+                   "if given, else on the success at the last mark")  # fmt: skip
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--results", default="runs/ablation")
     p.add_argument("--set", nargs="*", default=[], help="overrides for every row (key=value)")
     p.add_argument("--list", action="store_true", help="print the rows and exit")
     p.add_argument("--report-only", action="store_true", help="no training: tables and plot")
     args = p.parse_args(argv)
-    unknown = [r for r in args.rows if r not in ROWS]
+    unknown = [r for r in [*args.rows, *args.compare] if r not in ROWS]
     if unknown:
         p.error(f"unknown rows {unknown}: expected some of {list(ROWS)}")
     if args.list:
@@ -356,14 +420,20 @@ def main(argv: list[str] | None = None) -> int:
     if not args.report_only:
         run_rows(args.rows, args.robots, args.seeds, args.budget, results, args.workers, args.set)
     plateau = tuple(args.plateau) if args.plateau else None
-    summaries = collect(results, args.rows, args.robots, args.marks, args.frame_marks, plateau)
+    shown = list(dict.fromkeys([*args.rows, *args.compare]))  # the references in the table too
+    summaries = collect(results, shown, args.robots, args.marks, args.frame_marks, plateau)
     md = table(summaries, args.marks, args.frame_marks, plateau)
     (results / "table.md").write_text(md + "\n")
     (results / "summary.json").write_text(
         json.dumps({f"{s}-n{n}": v for (s, n), v in summaries.items()}, indent=1)
     )
-    plot(results, args.rows, args.robots, results / "ablation.png")
+    plot(results, shown, args.robots, results / "ablation.png")
     print(md)
+    if args.compare:
+        metric = "plateau" if plateau else f"success@{args.marks[-1]:g}s"
+        versus = compare(summaries, args.compare, metric)
+        (results / "compare.md").write_text(versus + "\n")
+        print(f"\n{metric}:\n{versus}")
     return 0
 
 

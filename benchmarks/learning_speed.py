@@ -2,9 +2,10 @@
 
 For each algorithm x robot count x seed, train for a wall-clock budget and report the time and
 env steps until the 100-epoch training success first reaches 80 %, the time to 90 % and 95 % (and
-in how many seeds), the peak and final
-success, the drop after the peak, and the unseen-map evaluation (success %, reward, steps,
-collision %), mean ± std over seeds. The runs are the algorithm rows of
+in how many seeds), the peak and final success, the drop after the peak (peak - final), the
+decline of the 3-minute means (the best against the last: a sustained decline, not the window's
+noise), and the unseen-map evaluation (success %, reward, steps, collision %), mean ± std over
+seeds. The runs are the algorithm rows of
 ``benchmarks/ablation.py`` (``defaults`` is GDQ with the chosen defaults) in the same results
 folder, so one sweep serves both tables; finished runs are skipped, killed ones resumed.
 
@@ -22,7 +23,7 @@ import math
 import sys
 from pathlib import Path
 
-from ablation import collect, pm, run_rows
+from ablation import DECLINE_HEAD, collect, pm, run_rows
 
 ROW_OF = {"gdq": "defaults", "iql": "iql", "vdn": "vdn", "qmix": "qmix"}
 # env.progress=geodesic: the same algorithms with the progress reward measured around obstacles
@@ -38,7 +39,7 @@ def _reached(runs: list[dict[str, float]], threshold: int) -> list[str]:
 def table(summaries: dict[tuple[str, int], list[dict[str, float]]]) -> str:
     """Markdown, one row per algorithm x robot count, mean ± std over seeds."""
     head = ["algo", "N", "seeds", "t80 (s)", "frames to 80 % (k)", "t90 (s)", "reached 90 %",
-            "t95 (s)", "reached 95 %", "peak %", "final %", "drop after peak", "frames (k)",
+            "t95 (s)", "reached 95 %", "peak %", "final %", "drop after peak", DECLINE_HEAD, "frames (k)",
             "unseen success %", "unseen reward", "unseen steps", "unseen coll. %"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     algo_of = {row: algo for rows in (ROW_OF, GEODESIC_ROW_OF) for algo, row in rows.items()}
@@ -47,6 +48,7 @@ def table(summaries: dict[tuple[str, int], list[dict[str, float]]]) -> str:
                  pm([r["frames80"] / 1e3 for r in runs], 0), *_reached(runs, 90),
                  *_reached(runs, 95), pm([r["peak"] for r in runs]),
                  pm([r["final"] for r in runs]), pm([r["drop"] for r in runs]),
+                 pm([r["decline"] for r in runs]),
                  pm([r["frames"] / 1e3 for r in runs], 0), pm([r["unseen_success"] for r in runs]),
                  pm([r["unseen_reward"] for r in runs]), pm([r["unseen_steps"] for r in runs], 0),
                  pm([r["unseen_collision"] for r in runs])]  # fmt: skip

@@ -3,6 +3,7 @@
 import csv
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -65,6 +66,38 @@ def test_summary_marks_peak_drop_and_first_reach(tmp_path):
     assert s["unseen_success"] == 70.0 and s["unseen_steps"] == 200.0
 
 
+def test_decline_compares_the_best_and_last_window_means():
+    times = range(60, 601, 60)
+    rising_then_falling = [50, 80, 90, 95, 90, 85, 80, 70, 70, 70]
+    curve = [
+        {"time_s": t, "train/success": s} for t, s in zip(times, rising_then_falling, strict=True)
+    ]
+    # 3-point means from t = 180 s: best (90 + 95 + 90) / 3 at 300 s, last 70
+    assert ablation._decline(curve, 180) == pytest.approx((90 + 95 + 90) / 3 - 70)
+    # a flat plateau's noise: peak - final is 10 points, the 2-point means never move
+    noisy = [{"time_s": t, "train/success": 90.0 - 10 * (i % 2)} for i, t in enumerate(times)]
+    assert ablation._decline(noisy, 120) == pytest.approx(0.0)
+    assert math.isnan(ablation._decline(curve[:2], 180))  # shorter than one window
+    assert math.isnan(ablation._decline([], 180))
+
+
+def test_compare_gives_the_difference_and_its_bootstrap_ci():
+    gdq = [{"plateau": v} for v in (80.0, 82.0, 84.0)]
+    iql = [{"plateau": v} for v in (70.0, 72.0)]
+    summaries = {("defaults", 4): gdq, ("iql", 4): iql, ("iql", 2): iql, ("vdn", 4): iql[:1]}
+    md = ablation.compare(summaries, ["iql", "vdn"], "plateau")
+    lines = md.splitlines()
+    # N = 4 only: defaults and vdn against iql, then defaults and iql against vdn
+    assert len(lines) == 2 + 4
+    gdq_iql = next(line for line in lines if line.startswith("| GDQ") and "| IQL" in line)
+    cells = [c.strip() for c in gdq_iql.strip("|").split("|")]
+    assert cells[2:6] == ["4", "3 / 2", "82.0 ± 2.0", "71.0 ± 1.4"]
+    point, lo, hi = map(float, re.fullmatch(r"(\S+) \[(\S+), (\S+)\]", cells[6]).groups())
+    assert point == 11.0 and 8.0 <= lo < point < hi <= 14.0  # bounded by the extreme seeds
+    assert cells[7] == "1.00 [1.00, 1.00]"  # every GDQ seed beats every IQL seed
+    assert lines[-1].split("|")[-3:-1] == [" - ", " - "]  # one VDN seed: no interval
+
+
 def test_tables_average_over_seeds(tmp_path):
     for seed, final in enumerate([60.0, 80.0]):
         rows = [(100, 1e4, 50.0, 30.0), (300, 3e4, final, 10.0)]
@@ -87,6 +120,24 @@ def test_unknown_row_is_refused(capsys):
     with pytest.raises(SystemExit):
         ablation.main(["--rows", "bogus", "--list"])
     assert "unknown rows ['bogus']" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        ablation.main(["--rows", "defaults", "--compare", "iql", "nope", "--list"])
+    assert "unknown rows ['nope']" in capsys.readouterr().err
+
+
+def test_report_compares_against_a_reference_row(tmp_path):
+    for seed, (gdq, iql) in enumerate([(80.0, 84.0), (82.0, 88.0)]):
+        _fake_run(tmp_path / "defaults" / f"gdq-n4-s{seed}", [(300, 3e4, gdq, 5.0)], UNSEEN)
+        _fake_run(tmp_path / "iql" / f"iql-n4-s{seed}", [(300, 3e4, iql, 5.0)], UNSEEN)
+    argv = ["--report-only", "--rows", "defaults", "--compare", "iql", "--robots", "4"]
+    ablation.main([*argv, "--marks", "300", "--results", str(tmp_path)])
+    assert (
+        "| IQL (independent dueling DDQN) | 4 | 2 | 86.0 ± 2.8 |"
+        in (tmp_path / "table.md").read_text()
+    )  # the reference is in the table too
+    versus = (tmp_path / "compare.md").read_text()
+    assert "| 4 | 2 / 2 | 81.0 ± 1.4 | 86.0 ± 2.8 | -5.0 [" in versus  # at 5 min
+    assert "| 0.00 [0.00, 0.00] |" in versus
 
 
 def test_learning_speed_reads_the_geodesic_rows(tmp_path, capsys):
