@@ -32,6 +32,7 @@ from pathlib import Path
 # slug -> (label, algo, overrides of the chosen defaults)
 JOINT = "algo.estimator_output=joint"
 GEODESIC = "env.progress=geodesic"  # the progress reward measured around the obstacles
+SHARED = "env.reward_sharing=0.5"  # each robot paid half its own reward, half the room's mean
 REACH = (80, 90, 95)  # success thresholds whose first passage is timed (the goals)
 DECLINE_WINDOW_S = 180.0  # the span of the success means whose best and last are compared
 ROWS: dict[str, tuple[str, str, list[str]]] = {
@@ -113,6 +114,15 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
             [GEODESIC],
         )
         for algo in ("iql", "vdn", "qmix")
+    },
+    # half of each robot's reward is the room's mean: its return depends on the other robots
+    **{
+        f"{algo}-shared-geodesic": (
+            f"{algo.upper()}, progress around obstacles, half of each reward shared",
+            algo,
+            [GEODESIC, SHARED],
+        )
+        for algo in ("gdq", "iql", "vdn", "qmix")
     },
     "joint": ("GDQ, one joint V_G of the team reward (w=1)", "gdq", [JOINT]),
     "joint-w0.5": (

@@ -133,7 +133,7 @@ def test_chosen_training_defaults_are_pinned():
     assert (e.eps_start, e.eps_end, e.anneal_frames) == (1.0, 0.01, 60_000)
     assert load_config(overrides=["env=coop_nav"]).exploration.eps_end == 0.05
     assert cfg.env.lidar_encoding == "inverse"
-    assert cfg.env.progress == "euclidean"  # the paper's reward
+    assert (cfg.env.progress, cfg.env.reward_sharing) == ("euclidean", 0.0)  # the paper's reward
     assert (a.estimator_residual, a.estimator_equivariant, a.estimator_target) == (
         False,
         False,

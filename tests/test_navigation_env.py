@@ -196,6 +196,42 @@ def test_progress_reward_and_step_penalty():
     assert r.item() == pytest.approx(-3 * 0.01 - 0.005, abs=1e-5)  # driving away
 
 
+def test_reward_sharing_mixes_in_the_room_mean():
+    """Robot 0 drives 1 cm at its goal (own 0.145), robot 1 stands (own -0.005): with sharing s
+    each is paid (1 - s) r_i + s mean_j r_j; the epoch return keeps its own reward."""
+    own = torch.tensor([15 * 0.01 - 0.005, -0.005])
+    for s in (0.0, 0.5, 1.0):
+        env = MultiRobotNavEnv(num_envs=1, n_robots=2, seed=0, reward_sharing=s)
+        place(env, [[-2.0, -0.4], [2.0, 0.4]], [0.0, 0.0], [[-1.0, -0.4], [2.0, 1.4]])
+        out = env.step(act(env, FWD, STILL))["next", "agents"]
+        want = (1 - s) * own + s * own.mean()
+        assert out["reward"][0, :, 0].tolist() == pytest.approx(want.tolist(), abs=1e-5)
+        assert env.epoch_return[0].tolist() == pytest.approx(own.tolist(), abs=1e-5)
+    with pytest.raises(ValueError, match=r"reward_sharing must be in \[0, 1\], got 1.5"):
+        MultiRobotNavEnv(num_envs=1, n_robots=2, reward_sharing=1.5)
+
+
+def test_a_crash_costs_the_others_under_sharing():
+    """Robot 0 drives into the left wall (own -1) while robot 1 stands (own -0.005): with full
+    sharing both are paid the mean, and only robot 0 terminates."""
+    env = MultiRobotNavEnv(num_envs=1, n_robots=2, seed=0, reward_sharing=1.0)
+    place(env, [[-2.35 + 0.11, 0.0], [2.0, 0.4]], [math.pi, 0.0], [[-1.0, 0.0], [2.0, 1.4]])
+    out = env.step(act(env, FWD, STILL))["next", "agents"]
+    assert out["reward"][0, :, 0].tolist() == pytest.approx([-0.5025, -0.5025], abs=1e-6)
+    assert out["terminated"][0, :, 0].tolist() == [True, False]
+
+
+def test_reward_sharing_config_key_reaches_train_and_eval_envs():
+    from torchrl_gdq.train import builders
+    from torchrl_gdq.train.config import ConfigError, load_config
+
+    cfg = load_config(overrides=["env.reward_sharing=0.5", "env.n_robots=2", "env.num_envs=2"])
+    assert builders.make_env(cfg).reward_sharing == 0.5
+    assert builders.make_env(cfg, train=False).reward_sharing == 0.5
+    with pytest.raises(ConfigError, match=r"env.reward_sharing=-0.1 .*a float in \[0, 1\]"):
+        load_config(overrides=["env.reward_sharing=-0.1"])
+
+
 def check_goal_rules(env, b=0):
     m = env.map
     goals = env.goal[b].double()

@@ -180,6 +180,10 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
             a detour around an obstacle is then paid as progress). Success and the
             observation's goal distance stay Euclidean either way.
         step_penalty: subtracted from the progress reward every step.
+        reward_sharing: ``s`` in ``[0, 1]``: each robot is paid ``(1 - s) r_i + s mean_j r_j``,
+            its own reward mixed with the room's mean reward of the step (0: its own, the
+            paper; 1: one team reward). A robot's return then depends on the others' steps.
+            The ``epoch_return`` info stays the robot's own reward.
         goal_tolerance: a robot within this distance of its goal succeeds.
         epoch_timeout: steps after which a robot's epoch times out (new goal, same pose).
         horizon: env steps after which the root ``truncated`` / ``done`` is set (``None``:
@@ -227,6 +231,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         alpha: float = 15.0,
         progress: str = "euclidean",
         step_penalty: float = 0.005,
+        reward_sharing: float = 0.0,
         goal_tolerance: float = 0.10,
         epoch_timeout: int = 500,
         horizon: int | None = 3000,
@@ -263,6 +268,8 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
             raise ValueError(f"progress must be one of {PROGRESS_MODES}, got {progress!r}")
         if lidar_noise < 0:
             raise ValueError(f"lidar_noise must be >= 0, got {lidar_noise}")
+        if not 0.0 <= reward_sharing <= 1.0:
+            raise ValueError(f"reward_sharing must be in [0, 1], got {reward_sharing}")
         if lidar_encoding not in LIDAR_ENCODINGS:
             raise ValueError(
                 f"lidar_encoding must be one of {LIDAR_ENCODINGS}, got {lidar_encoding!r}"
@@ -291,6 +298,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
             GeodesicField.for_map(self.map).to(device) if progress == "geodesic" else None
         )
         self.step_penalty = float(step_penalty)
+        self.reward_sharing = float(reward_sharing)
         self.goal_tolerance = float(goal_tolerance)
         self.epoch_timeout = None if epoch_timeout is None else int(epoch_timeout)
         self.horizon = None if horizon is None else int(horizon)
@@ -832,6 +840,9 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
             if self.horizon is not None
             else torch.zeros_like(self.t, dtype=torch.bool)
         )
+        if self.reward_sharing:
+            team = reward.mean(-1, keepdim=True)
+            reward = torch.lerp(reward, team.expand_as(reward), self.reward_sharing)
         return {"reward": reward, "terminated": collision, "truncated": truncated, "info": info}
 
     # ------------------------------------------------------------------------------ physics, sensing

@@ -96,6 +96,7 @@ def make_env(
             lidar_encoding=e.lidar_encoding,
             flat_actions=e.flat_actions,
             progress=e.progress,
+            reward_sharing=e.reward_sharing,
             seed=seed,
             device=cfg.device,
         )

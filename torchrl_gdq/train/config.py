@@ -62,6 +62,8 @@ class EnvConfig:
     flat_actions: bool = False
     # navigation: the progress reward's distance to the goal, straight (the paper) or around obstacles
     progress: Literal["euclidean", "geodesic"] = "euclidean"
+    # navigation: each robot paid (1 - s) * its own reward + s * the room's mean (0: the paper)
+    reward_sharing: float = 0.0
     backend: Literal["vmas", "pettingzoo"] = "vmas"  # coop_nav only
     max_steps: int = 25  # coop_nav episode length
 
@@ -265,6 +267,7 @@ _RANGES: dict[str, tuple[typing.Callable[[Any], bool], str]] = {
     "env.horizon": (lambda v: v >= 1, "an integer >= 1"),
     "env.history": (lambda v: v >= 0, "an integer >= 0"),
     "env.lidar_noise": (lambda v: v >= 0, "a float >= 0"),
+    "env.reward_sharing": (lambda v: 0.0 <= v <= 1.0, "a float in [0, 1]"),
     "env.max_steps": (lambda v: v >= 1, "an integer >= 1"),
     "model.num_cells": (lambda v: len(v) >= 1 and all(c >= 1 for c in v), "positive layer widths"),
     "model.stream_cells": (lambda v: v >= 0, "an integer >= 0"),
@@ -463,7 +466,12 @@ def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ())
 
 # Keys added after runs had been saved without them -> the value those runs trained with.
 ADDED_KEYS: dict[str, dict[str, Any]] = {
-    "env": {"lidar_encoding": "range", "flat_actions": False, "progress": "euclidean"},
+    "env": {
+        "lidar_encoding": "range",
+        "flat_actions": False,
+        "progress": "euclidean",
+        "reward_sharing": 0.0,
+    },
     "algo": {
         "estimator_output": "joint",
         "mixer_termination": "agents",
@@ -508,7 +516,7 @@ def load_config(
         >>> load_config(overrides=["env.robots=2"])
         Traceback (most recent call last):
         ...
-        torchrl_gdq.train.config.ConfigError: unknown config key 'env.robots': 'robots' is not in env (expected one of ['backend', 'epoch_timeout', 'flat_actions', 'history', 'horizon', 'lidar_encoding', 'lidar_noise', 'map', 'max_steps', 'n_robots', 'name', 'num_envs', 'progress'])
+        torchrl_gdq.train.config.ConfigError: unknown config key 'env.robots': 'robots' is not in env (expected one of ['backend', 'epoch_timeout', 'flat_actions', 'history', 'horizon', 'lidar_encoding', 'lidar_noise', 'map', 'max_steps', 'n_robots', 'name', 'num_envs', 'progress', 'reward_sharing'])
     """
     data: dict[str, Any] = {}
     if path is not None:
