@@ -6,7 +6,7 @@ gives, mean ± std over seeds, the 100-epoch training success at fixed times (``
 peak and final success, the drop after the peak, the decline of the 3-minute means, final
 collisions, frames, and the unseen-map success; a plot shows the success curves (mean over
 seeds) per robot count. ``--compare`` adds each row's difference to reference rows, with
-bootstrap CIs over the seeds (``compare.md``).
+bootstrap CIs over the seeds (``compare.md``, and ``compare.png`` with every seed's value).
 
     python benchmarks/ablation.py --robots 2 4 --seeds 0 1 2 --budget 900 --marks 300 900
     python benchmarks/ablation.py --rows defaults iql joint --budget 300 --marks 300
@@ -367,6 +367,34 @@ def compare(summaries: dict[tuple[str, int], list[dict[str, float]]], references
     return "\n".join(lines)
 
 
+def plot_seeds(summaries: dict[tuple[str, int], list[dict[str, float]]], metric: str,
+               label: str, path: Path) -> None:  # fmt: skip
+    """``metric`` per seed (dots) and its mean (a bar), one panel per robot count, one column
+    per row: what the comparison's means and intervals are made of."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    robots = sorted({n for _, n in summaries})
+    slugs = list(dict.fromkeys(slug for slug, _ in summaries))
+    fig, axes = plt.subplots(1, len(robots), figsize=(1.0 + 1.3 * len(slugs) * len(robots), 4.2),
+                             squeeze=False)  # fmt: skip
+    for ax, n in zip(axes[0], robots, strict=True):
+        for x, slug in enumerate(slugs):
+            vals = [r[metric] for r in summaries.get((slug, n), []) if math.isfinite(r[metric])]
+            if not vals:
+                continue
+            ax.scatter([x] * len(vals), vals, color=f"C{x % 10}", alpha=0.7, zorder=3)
+            ax.hlines(statistics.mean(vals), x - 0.3, x + 0.3, color=f"C{x % 10}", lw=2.5)
+        ax.set_xticks(range(len(slugs)), slugs, rotation=30, ha="right", fontsize=8)
+        ax.set(title=f"N = {n}", ylabel=f"{label}, one dot per seed")
+        ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def plot(results: Path, slugs: list[str], robots: list[int], path: Path) -> None:
     """Training success (mean over seeds) against training time (top) and env steps (bottom),
     one column per robot count."""
@@ -440,10 +468,20 @@ def main(argv: list[str] | None = None) -> int:
     plot(results, shown, args.robots, results / "ablation.png")
     print(md)
     if args.compare:
-        metric = "plateau" if plateau else f"success@{args.marks[-1]:g}s"
+        if plateau:
+            metric, label = (
+                "plateau",
+                f"mean success % over {plateau[0] / 60:g}-{plateau[1] / 60:g} min",
+            )
+        else:
+            metric, label = (
+                f"success@{args.marks[-1]:g}s",
+                f"success % at {args.marks[-1] / 60:g} min",
+            )
         versus = compare(summaries, args.compare, metric)
-        (results / "compare.md").write_text(versus + "\n")
-        print(f"\n{metric}:\n{versus}")
+        (results / "compare.md").write_text(f"On the {label}:\n\n{versus}\n")
+        plot_seeds(summaries, metric, label, results / "compare.png")
+        print(f"\n{label}:\n{versus}")
     return 0
 
 

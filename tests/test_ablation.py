@@ -138,6 +138,7 @@ def test_report_compares_against_a_reference_row(tmp_path):
     versus = (tmp_path / "compare.md").read_text()
     assert "| 4 | 2 / 2 | 81.0 ± 1.4 | 86.0 ± 2.8 | -5.0 [" in versus  # at 5 min
     assert "| 0.00 [0.00, 0.00] |" in versus
+    assert (tmp_path / "compare.png").stat().st_size > 1000  # every seed's value
 
 
 def test_learning_speed_reads_the_geodesic_rows(tmp_path, capsys):
