@@ -337,8 +337,6 @@ def compare(summaries: dict[tuple[str, int], list[dict[str, float]]], references
     probability that a seed of the row beats a seed of the reference (rliable's probability
     of improvement) with its CI; the seeds of each row are resampled independently. The CIs
     need 2 seeds on each side."""
-    import numpy as np
-
     from torchrl_gdq.bench import stats
 
     head = ["row", "reference", "N", "seeds", "row %", "reference %", "difference [95 % CI]",
@@ -354,11 +352,8 @@ def compare(summaries: dict[tuple[str, int], list[dict[str, float]]], references
                 continue
             diff, poi = "-", "-"
             if len(x) > 1 and len(y) > 1:
-                points, cis = stats.interval_estimates(
-                    {"d": (x, y)}, lambda a, b: np.array([a.mean() - b.mean()])
-                )
-                (lo,), (hi,) = cis["d"]
-                diff = f"{points['d'][0]:+.1f} [{lo:+.1f}, {hi:+.1f}]"
+                d, lo, hi = stats.mean_difference(x, y)
+                diff = f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]"
                 p, p_lo, p_hi = stats.probability_of_improvement(x, y)
                 poi = f"{p:.2f} [{p_lo:.2f}, {p_hi:.2f}]"
             cells = [ROWS[slug][0], ROWS[ref][0], str(n), f"{len(x)} / {len(y)}", pm(x), pm(y),

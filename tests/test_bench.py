@@ -127,6 +127,16 @@ PAPER_LIKE = {  # (algo, N) -> per-seed (reward, steps, collision %, success %)
 }
 
 
+@needs_rliable
+def test_mean_difference_by_hand():
+    from torchrl_gdq.bench import stats
+
+    d, lo, hi = stats.mean_difference([80.0, 82.0, 84.0], [70.0, 72.0], reps=300)
+    assert d == 11.0
+    assert 8.0 <= lo < d < hi <= 14.0  # resampled means stay within the extreme runs
+    assert stats.mean_difference([1.0, 1.0], [1.0, 1.0], reps=50) == (0.0, 0.0, 0.0)
+
+
 def _write_fixture(root: Path, short_run: str = "qmix-n8-s2") -> Path:
     """A results folder as a sweep leaves it: result.json + metrics.csv per run."""
     for (algo, n), seeds in PAPER_LIKE.items():

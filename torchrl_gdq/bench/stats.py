@@ -46,6 +46,7 @@ __all__ = [
     "interval_estimates",
     "iqm_with_ci",
     "probability_of_improvement",
+    "mean_difference",
     "iqm_by_task",
     "poi_by_task",
 ]
@@ -138,6 +139,19 @@ def iqm_with_ci(
     return float(points["x"][0]), float(lo), float(hi)
 
 
+def _two_sample(x, y, func, reps: int, seed: int, confidence: float) -> tuple[float, float, float]:
+    """``(point, low, high)`` of ``func(X, Y) -> float`` with its independent-bootstrap CI."""
+    points, intervals = interval_estimates(
+        {"xy": (x, y)},
+        lambda a, b: np.array([func(a, b)]),
+        reps=reps,
+        seed=seed,
+        confidence=confidence,
+    )
+    lo, hi = intervals["xy"][:, 0]
+    return float(points["xy"][0]), float(lo), float(hi)
+
+
 def probability_of_improvement(
     x, y, reps: int = 2000, seed: int = 0, confidence: float = 0.95
 ) -> tuple[float, float, float]:
@@ -145,15 +159,15 @@ def probability_of_improvement(
     over tasks) and its stratified independent-bootstrap CI. Higher scores are better: negate
     both for a lower-is-better metric."""
     _, metrics = _rliable()
-    points, intervals = interval_estimates(
-        {"xy": (x, y)},
-        lambda a, b: np.array([metrics.probability_of_improvement(a, b)]),
-        reps=reps,
-        seed=seed,
-        confidence=confidence,
-    )
-    lo, hi = intervals["xy"][:, 0]
-    return float(points["xy"][0]), float(lo), float(hi)
+    return _two_sample(x, y, metrics.probability_of_improvement, reps, seed, confidence)
+
+
+def mean_difference(
+    x, y, reps: int = 2000, seed: int = 0, confidence: float = 0.95
+) -> tuple[float, float, float]:
+    """``(mean(X) - mean(Y), low, high)``: the difference of the means over all runs and tasks,
+    with the runs of X and of Y resampled independently (the same bootstrap as above)."""
+    return _two_sample(x, y, lambda a, b: a.mean() - b.mean(), reps, seed, confidence)
 
 
 def _columns(columns: Mapping[str, Sequence[float]]) -> tuple[list[str], np.ndarray | None]:
