@@ -63,6 +63,8 @@ def test_summary_marks_peak_drop_and_first_reach(tmp_path):
     assert (s["t80_s"], s["frames80"], s["t90_s"], s["frames90"]) == (290, 3e4, 310, 3.2e4)
     assert math.isnan(s["t95_s"]) and math.isnan(s["frames95"])  # the peak is 92 %
     assert (s["peak"], s["final"], s["drop"], s["collision"]) == (92.0, 70.0, 22.0, 25.0)
+    # the 3-minute means at 290, 310 and 600 s: 85, (85 + 92) / 2 and 70
+    assert s["decline"] == pytest.approx((85.0 + 92.0) / 2 - 70.0)
     assert s["unseen_success"] == 70.0 and s["unseen_steps"] == 200.0
 
 
