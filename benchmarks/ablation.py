@@ -455,6 +455,8 @@ def main(argv: list[str] | None = None) -> int:
     plateau = tuple(args.plateau) if args.plateau else None
     shown = list(dict.fromkeys([*args.rows, *args.compare]))  # the references in the table too
     summaries = collect(results, shown, args.robots, args.marks, args.frame_marks, plateau)
+    if not summaries:
+        p.error(f"no finished runs of rows {shown} at N = {args.robots} under {results}/")
     md = table(summaries, args.marks, args.frame_marks, plateau)
     (results / "table.md").write_text(md + "\n")
     (results / "summary.json").write_text(

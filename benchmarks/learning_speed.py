@@ -74,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.report_only:
         run_rows(rows, args.robots, args.seeds, args.budget, results, args.workers, args.set)
     summaries = collect(results, rows, args.robots, marks=[args.budget])
+    if not summaries:
+        p.error(f"no finished runs of rows {rows} at N = {args.robots} under {results}/")
     md = table(summaries)
     stem = "learning_speed" + ("_geodesic" if args.progress == "geodesic" else "")
     (results / f"{stem}.md").write_text(md + "\n")

@@ -156,3 +156,14 @@ def test_learning_speed_reads_the_geodesic_rows(tmp_path, capsys):
         "| iql | 4 | 1 | - | - | - | 0/1 | - | 0/1 | 40.0 |"
         in (tmp_path / "learning_speed.md").read_text()
     )
+
+
+@pytest.mark.parametrize("script", [ablation, learning_speed])
+def test_report_without_finished_runs_names_the_folder(tmp_path, capsys, script):
+    _fake_run(tmp_path / "iql" / "iql-n4-s0", [(300, 3e4, 40.0, 50.0)], UNSEEN)
+    with pytest.raises(SystemExit) as exit_info:  # the runs are at N = 4, not 8
+        script.main(["--report-only", "--robots", "8", "--results", str(tmp_path)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "no finished runs of rows" in err and f"N = [8] under {tmp_path}/" in err
+    assert not (tmp_path / "table.md").exists() and not (tmp_path / "learning_speed.md").exists()
