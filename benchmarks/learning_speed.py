@@ -1,8 +1,8 @@
 """Learning speed on the navigation `train` map, then greedy evaluation on the unseen `test` map.
 
 For each algorithm x robot count x seed, train for a wall-clock budget and report the time and
-env steps until the 100-epoch training success first reaches 80 %, the time to 90 % and 95 % (and
-in how many seeds), the peak and final success, the drop after the peak (peak - final), the
+env steps until the 100-epoch training success first reaches 80 %, the time to 90 % and 95 %
+(each with the number of seeds that got there), the peak and final success, the drop after the peak (peak - final), the
 decline of the 3-minute means (the best against the last: a sustained decline, not the window's
 noise), and the unseen-map evaluation (success %, reward, steps, collision %), mean ± std over
 seeds. The runs are the algorithm rows of
@@ -38,14 +38,15 @@ def _reached(runs: list[dict[str, float]], threshold: int) -> list[str]:
 
 def table(summaries: dict[tuple[str, int], list[dict[str, float]]]) -> str:
     """Markdown, one row per algorithm x robot count, mean ± std over seeds."""
-    head = ["algo", "N", "seeds", "t80 (s)", "frames to 80 % (k)", "t90 (s)", "reached 90 %",
-            "t95 (s)", "reached 95 %", "peak %", "final %", "drop after peak", DECLINE_HEAD, "frames (k)",
+    head = ["algo", "N", "seeds", "t80 (s)", "frames to 80 % (k)", "reached 80 %", "t90 (s)",
+            "reached 90 %", "t95 (s)", "reached 95 %", "peak %", "final %", "drop after peak", DECLINE_HEAD, "frames (k)",
             "unseen success %", "unseen reward", "unseen steps", "unseen coll. %"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     algo_of = {row: algo for rows in (ROW_OF, GEODESIC_ROW_OF) for algo, row in rows.items()}
     for (row, n), runs in summaries.items():
-        cells = [algo_of[row], str(n), str(len(runs)), pm([r["t80_s"] for r in runs], 0),
-                 pm([r["frames80"] / 1e3 for r in runs], 0), *_reached(runs, 90),
+        t80, reached80 = _reached(runs, 80)
+        cells = [algo_of[row], str(n), str(len(runs)), t80,
+                 pm([r["frames80"] / 1e3 for r in runs], 0), reached80, *_reached(runs, 90),
                  *_reached(runs, 95), pm([r["peak"] for r in runs]),
                  pm([r["final"] for r in runs]), pm([r["drop"] for r in runs]),
                  pm([r["decline"] for r in runs]),

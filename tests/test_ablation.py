@@ -113,7 +113,7 @@ def test_tables_average_over_seeds(tmp_path):
     assert "| success % at 5 min | mean success % over 0-5 min | peak % |" in md
     assert "| 4 | 2 | 70.0 ± 14.1 | 60.0 ± 7.1 |" in md  # (50 + 60) / 2 and (50 + 80) / 2
     speed = learning_speed.table(summaries)
-    assert "| gdq | 4 | 2 | 300 | 30 | - | 0/2 | - | 0/2 | 70.0 ± 14.1 |" in speed  # one reached 80
+    assert "| gdq | 4 | 2 | 300 | 30 | 1/2 | - | 0/2 | - | 0/2 | 70.0 ± 14.1 |" in speed
     ablation.plot(tmp_path, ["defaults"], [4], tmp_path / "a.png")
     assert (tmp_path / "a.png").stat().st_size > 1000
 
@@ -150,10 +150,10 @@ def test_learning_speed_reads_the_geodesic_rows(tmp_path, capsys):
     argv = ["--report-only", "--algos", "iql", "--robots", "4", "--results", str(tmp_path)]
     learning_speed.main([*argv, "--progress", "geodesic"])
     geodesic = (tmp_path / "learning_speed_geodesic.md").read_text()
-    assert "| iql | 4 | 1 | 300 | 30 | - | 0/1 | - | 0/1 | 85.0 |" in geodesic
+    assert "| iql | 4 | 1 | 300 | 30 | 1/1 | - | 0/1 | - | 0/1 | 85.0 |" in geodesic
     learning_speed.main(argv)
     assert (
-        "| iql | 4 | 1 | - | - | - | 0/1 | - | 0/1 | 40.0 |"
+        "| iql | 4 | 1 | - | - | 0/1 | - | 0/1 | - | 0/1 | 40.0 |"
         in (tmp_path / "learning_speed.md").read_text()
     )
 
