@@ -2,10 +2,10 @@
 
 For each algorithm x robot count x seed, train for a wall-clock budget and report the time and
 env steps until the 100-epoch training success first reaches 80 %, the time to 90 % and 95 %
-(each with the number of seeds that got there), the peak and final success, the drop after the peak (peak - final), the
-decline of the 3-minute means (the best against the last: a sustained decline, not the window's
-noise), and the unseen-map evaluation (success %, reward, steps, collision %), mean ± std over
-seeds. The runs are the algorithm rows of
+(each with the number of seeds that got there), the peak and final success, the drop after the
+peak (peak - final), the decline of the 3-minute means (the best against the last: a sustained
+decline, not the window's noise), and the unseen-map evaluation (success %, reward, steps,
+collision %), mean ± std over seeds. The runs are the algorithm rows of
 ``benchmarks/ablation.py`` (``defaults`` is GDQ with the chosen defaults) in the same results
 folder, so one sweep serves both tables; finished runs are skipped, killed ones resumed.
 
