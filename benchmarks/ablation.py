@@ -92,6 +92,16 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
         "gdq",
         ["algo.estimator_equivariant=true"],
     ),
+    "others-only-geodesic": (
+        "GDQ, progress around obstacles, V_G,i = V_i + one shared MLP of the others' mean V_j",
+        "gdq",
+        [
+            GEODESIC,
+            "algo.estimator_residual=true",
+            "algo.estimator_equivariant=true",
+            "algo.estimator_others_only=true",
+        ],
+    ),
     "w0.5-geodesic": (
         "GDQ, progress around obstacles, half V_G,i' half V_i' (w=0.5)",
         "gdq",

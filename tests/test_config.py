@@ -139,6 +139,7 @@ def test_chosen_training_defaults_are_pinned():
         False,
         True,
     )
+    assert not a.estimator_others_only
     small = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[8]"])
     env = builders.make_env(small)
     loss, _ = builders.make_loss(small, builders.make_qnet(small, env), env)
@@ -163,11 +164,12 @@ def test_estimator_switches_reach_the_loss():
             "model.num_cells=[8]",
             "algo.estimator_equivariant=true",
             "algo.estimator_residual=true",
+            "algo.estimator_others_only=true",
             "algo.estimator_target=false",
         ]
     )
     env = builders.make_env(cfg)
     loss, updater = builders.make_loss(cfg, builders.make_qnet(cfg, env), env)
     mixer = loss.global_value_network.module
-    assert mixer.equivariant and mixer.residual and mixer.per_agent
+    assert mixer.equivariant and mixer.residual and mixer.per_agent and mixer.others_only
     assert not loss.estimator_target and updater._target_names == ["target_agent_network_params"]

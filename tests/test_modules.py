@@ -501,6 +501,48 @@ def test_equivariant_global_value_mixer(per_agent):
     torch.testing.assert_close(residual(v), v if per_agent else v.mean(-2))
 
 
+@pytest.mark.parametrize("per_agent", [True, False])
+def test_others_only_global_value_mixer(per_agent):
+    """``others_only=True``: V_G,i = V_i + g(mean_{j != i} V_j) with one MLP of 1 input, by hand;
+    dV_G,i / dV_i = 1 whatever the MLP has learned, and the MLP never sees V_i."""
+    torch.manual_seed(0)
+    mixer = GlobalValueMixer(
+        3, per_agent=per_agent, residual=True, equivariant=True, others_only=True
+    )
+    linears = [m for m in mixer.modules() if isinstance(m, nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in linears] == [(1, 64), (64, 64), (64, 1)]
+    v = torch.tensor([[[1.0], [-2.0], [4.0]], [[0.5], [0.5], [3.5]]])
+    torch.testing.assert_close(mixer(v), v if per_agent else v.mean(-2))  # output layer at zero
+    for m in linears:
+        nn.init.normal_(m.weight)
+        nn.init.normal_(m.bias)
+
+    def g(others: float) -> float:
+        x = torch.tensor([others])
+        for j, m in enumerate(linears):
+            x = x @ m.weight.T + m.bias
+            x = x.clamp_min(0) if j < 2 else x
+        return float(x.detach())
+
+    by_hand = torch.tensor(
+        [[row[i] + g((sum(row) - row[i]) / 2) for i in range(3)] for row in v[..., 0].tolist()]
+    )
+    expected = by_hand.unsqueeze(-1) if per_agent else by_hand.mean(-1, keepdim=True)
+    torch.testing.assert_close(mixer(v), expected)
+    if per_agent:
+        jac = torch.autograd.functional.jacobian(
+            lambda x: mixer(x.view(1, 3, 1)).view(3), v[0, :, 0]
+        )
+        torch.testing.assert_close(jac.diagonal(), torch.ones(3))
+        assert jac.abs().sum() > 3.0 + 1e-3  # the others' mean still enters
+
+
+def test_others_only_needs_residual_and_equivariant():
+    for kwargs in ({}, {"residual": True}, {"equivariant": True}):
+        with pytest.raises(ValueError, match="needs residual=True and equivariant=True"):
+            GlobalValueMixer(3, per_agent=True, others_only=True, **kwargs)
+
+
 def test_equivariant_global_value_mixer_needs_two_robots():
     with pytest.raises(ValueError, match="n_agents >= 2, got 1"):
         GlobalValueMixer(1, equivariant=True)

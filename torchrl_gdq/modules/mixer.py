@@ -35,6 +35,12 @@ class GlobalValueMixer(Mixer):
     the free MLP learned small weights of either sign on the others' values that averaged
     to nothing (``docs/gdq-stability.md`` section 12).
 
+    ``others_only=True`` (with ``residual`` and ``equivariant``) keeps the robot's own value out
+    of the MLP: ``V_G,i = V_i + f_c(mean_{j != i} V_j)``. ``V_i`` then passes with weight 1, and
+    the estimator can only add what the others' values say. A free own weight, fitted to the
+    robots' noisy values, came out at 0.93-0.97 (section 12): it shrinks the differences between
+    next states' values in every robot target (``docs/gdq-stability.md`` section 15).
+
     Args:
         n_agents: number of agents ``N``.
 
@@ -43,6 +49,8 @@ class GlobalValueMixer(Mixer):
         residual: ``V_i`` (or their mean) plus the MLP's output. Defaults to ``False``.
         equivariant: one MLP for every robot, over its own value and the mean of the others'
             (needs ``n_agents >= 2``). Defaults to ``False``.
+        others_only: the MLP reads only the mean of the others' values (needs ``residual`` and
+            ``equivariant``). Defaults to ``False``.
         num_cells: hidden widths. Defaults to ``(64, 64)``.
         activation_class: hidden activation. Defaults to ``nn.ReLU``.
         device: where the parameters live.
@@ -69,6 +77,7 @@ class GlobalValueMixer(Mixer):
         per_agent: bool = False,
         residual: bool = False,
         equivariant: bool = False,
+        others_only: bool = False,
         num_cells: Sequence[int] = (64, 64),
         activation_class: type[nn.Module] = nn.ReLU,
         device: DEVICE_TYPING | None = None,
@@ -81,8 +90,14 @@ class GlobalValueMixer(Mixer):
                 f"GlobalValueMixer(equivariant=True) reads the other robots' mean value and needs "
                 f"n_agents >= 2, got {n_agents}."
             )
+        if others_only and not (residual and equivariant):
+            raise ValueError(
+                "GlobalValueMixer(others_only=True) adds the MLP of the others' mean to V_i and "
+                f"needs residual=True and equivariant=True, got residual={residual}, "
+                f"equivariant={equivariant}."
+            )
         layers: list[nn.Module] = []
-        in_features = 2 if equivariant else n_agents
+        in_features = (1 if others_only else 2) if equivariant else n_agents
         for cells in num_cells:
             layers += [nn.Linear(in_features, cells, device=device), activation_class()]
             in_features = cells
@@ -95,6 +110,7 @@ class GlobalValueMixer(Mixer):
         self.per_agent = per_agent
         self.residual = residual
         self.equivariant = equivariant
+        self.others_only = others_only
 
     def forward(self, state_value: torch.Tensor) -> torch.Tensor:
         """``[*B, N, 1]`` -> ``[*B, 1]`` (torchrl's checks), or ``[*B, N, 1]`` with ``per_agent``."""
@@ -116,7 +132,8 @@ class GlobalValueMixer(Mixer):
         v = chosen_action_value.squeeze(-1)  # [*B, N]
         if self.equivariant:
             others = (v.sum(-1, keepdim=True) - v) / (self.n_agents - 1)
-            out = self.net(torch.stack((v, others), dim=-1)).squeeze(-1)  # [*B, N]
+            features = (others,) if self.others_only else (v, others)
+            out = self.net(torch.stack(features, dim=-1)).squeeze(-1)  # [*B, N]
             if not self.per_agent:
                 out = out.mean(-1, keepdim=True)
         else:

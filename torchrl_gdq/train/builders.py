@@ -262,6 +262,7 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
                 per_agent=a.estimator_output == "per_agent",
                 residual=a.estimator_residual,
                 equivariant=a.estimator_equivariant,
+                others_only=a.estimator_others_only,
                 device=cfg.device,
             ),
             in_keys=[(GROUP, "state_value")],

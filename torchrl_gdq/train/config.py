@@ -100,6 +100,8 @@ class AlgoConfig:
     estimator_residual: bool = False
     # one MLP shared by the robots over (V_i, mean of the others' V_j) instead of one over all V_j
     estimator_equivariant: bool = False
+    # with both above: V_G,i = V_i + the MLP of the others' mean, the own value's weight fixed at 1
+    estimator_others_only: bool = False
     estimator_target: bool = True  # V_G' from the estimator's target copy (the paper), or online
     team_reward: Literal["mean", "sum"] = "mean"
     global_termination: Literal["survival", "all", "none"] = "survival"
@@ -477,6 +479,7 @@ ADDED_KEYS: dict[str, dict[str, Any]] = {
         "mixer_termination": "agents",
         "estimator_residual": False,
         "estimator_equivariant": False,
+        "estimator_others_only": False,
         "estimator_target": True,
     },
 }
