@@ -33,6 +33,12 @@ from pathlib import Path
 JOINT = "algo.estimator_output=joint"
 GEODESIC = "env.progress=geodesic"  # the progress reward measured around the obstacles
 SHARED = "env.reward_sharing=0.5"  # each robot paid half its own reward, half the room's mean
+# V_G,i = V_i + one MLP, shared by the robots, of the others' mean value
+OTHERS_ONLY = [
+    "algo.estimator_residual=true",
+    "algo.estimator_equivariant=true",
+    "algo.estimator_others_only=true",
+]
 REACH = (80, 90, 95)  # success thresholds whose first passage is timed (the issue's goals)
 DECLINE_WINDOW_S = 180.0  # the span of the success means whose best and last are compared
 ROWS: dict[str, tuple[str, str, list[str]]] = {
@@ -95,12 +101,13 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     "others-only-geodesic": (
         "GDQ, progress around obstacles, V_G,i = V_i + one shared MLP of the others' mean V_j",
         "gdq",
-        [
-            GEODESIC,
-            "algo.estimator_residual=true",
-            "algo.estimator_equivariant=true",
-            "algo.estimator_others_only=true",
-        ],
+        [GEODESIC, *OTHERS_ONLY],
+    ),
+    "others-only-shared-geodesic": (
+        "GDQ, progress around obstacles, half of each reward shared, V_G,i = V_i + one shared "
+        "MLP of the others' mean V_j",
+        "gdq",
+        [GEODESIC, SHARED, *OTHERS_ONLY],
     ),
     "w0.5-geodesic": (
         "GDQ, progress around obstacles, half V_G,i' half V_i' (w=0.5)",
@@ -235,14 +242,17 @@ def _decline(curve: list[dict[str, float]], window: float) -> float:
     """How far the mean success over the run's last ``window`` s lies below the best mean over
     any ``window`` s of it: a sustained decline after the peak. ``peak - final`` compares the
     extreme and the last of a few hundred noisy 100-epoch windows, and is mostly their noise on
-    a flat plateau; nan if the run is shorter than ``window``."""
+    a flat plateau; nan if the run is shorter than two windows, where its best and last windows
+    would overlap."""
     points = [(r["time_s"], r["train/success"]) for r in curve if math.isfinite(r["train/success"])]
+    if not points or points[-1][0] < 2 * window:
+        return math.nan
     means = [
         statistics.mean(s for u, s in points if t - window < u <= t)
         for t, _ in points
         if t >= window
     ]
-    return max(means) - means[-1] if means else math.nan
+    return max(means) - means[-1]
 
 
 def summarise_run(run_dir: Path, marks: list[float], frame_marks=(),

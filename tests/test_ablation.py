@@ -80,6 +80,11 @@ def test_decline_compares_the_best_and_last_window_means():
     noisy = [{"time_s": t, "train/success": 90.0 - 10 * (i % 2)} for i, t in enumerate(times)]
     assert ablation._decline(noisy, 120) == pytest.approx(0.0)
     assert math.isnan(ablation._decline(curve[:2], 180))  # shorter than one window
+    # 240 s: the best and the last 3-minute windows would share 2 of their 3 minutes
+    assert math.isnan(ablation._decline(curve[:4], 180))
+    assert ablation._decline(curve[:6], 180) == pytest.approx(
+        (90 + 95 + 90) / 3 - (95 + 90 + 85) / 3
+    )
     assert math.isnan(ablation._decline([], 180))
 
 
