@@ -29,7 +29,7 @@ def test_incomplete_or_foreign_checkpoint(tmp_path):
     (tmp_path / "ckpt-1" / "COMPLETE").unlink()
     with pytest.raises(CheckpointError, match="incomplete"):
         load_checkpoint(tmp_path / "ckpt-1")
-    with pytest.raises(CheckpointError, match="no state.pt"):
+    with pytest.raises(CheckpointError, match="no state.pt, and no 'latest' file that a run"):
         load_checkpoint(tmp_path / "nothing")
     save_checkpoint(tmp_path, "ckpt-2", {"weights": torch.ones(1)})
     with pytest.raises(CheckpointError, match="not a torchrl_gdq checkpoint"):

@@ -35,7 +35,7 @@ class CheckpointError(RuntimeError):
         >>> load_checkpoint(tempfile.mkdtemp())  # doctest: +ELLIPSIS
         Traceback (most recent call last):
         ...
-        torchrl_gdq.train.checkpoint.CheckpointError: ... is not a checkpoint: it has no state.pt
+        torchrl_gdq.train.checkpoint.CheckpointError: ... is not a checkpoint: it has no state.pt, ...
     """
 
 
@@ -140,7 +140,10 @@ def load_checkpoint(path: str | Path) -> tuple[dict[str, Any], Path | None]:
     if (path / "latest").is_file():
         path = latest_checkpoint(path)
     if not (path / "state.pt").is_file():
-        raise CheckpointError(f"{path} is not a checkpoint: it has no state.pt")
+        raise CheckpointError(
+            f"{path} is not a checkpoint: it has no state.pt, and no 'latest' file that a run "
+            "folder has (expected a run folder such as runs/<run>/ or one of its ckpt-* folders)"
+        )
     if not (path / "COMPLETE").is_file():
         raise CheckpointError(f"checkpoint {path} is incomplete (no COMPLETE marker)")
     try:
