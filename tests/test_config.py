@@ -154,6 +154,14 @@ def test_chosen_training_defaults_are_pinned():
         assert loss.termination == termination
 
 
+def test_estimator_switch_combinations_are_checked():
+    with pytest.raises(ConfigError, match="needs algo.estimator_residual=true and") as err:
+        load_config(overrides=["algo.estimator_others_only=true", "algo.estimator_residual=true"])
+    assert "(got True and False)" in str(err.value)
+    with pytest.raises(ConfigError, match=r"needs env.n_robots >= 2 \(got 1\)"):
+        load_config(overrides=["algo.estimator_equivariant=true", "env.n_robots=1"])
+
+
 def test_estimator_switches_reach_the_loss():
     from torchrl_gdq.train import builders
 

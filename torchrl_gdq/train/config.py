@@ -342,6 +342,18 @@ def _check_ranges(cfg: TrainConfig) -> None:
             f"model.core='stack' needs env.history >= 2 (got {cfg.env.history}): "
             "the stacked core reads the last env.history observations side by side"
         )
+    a = cfg.algo
+    if a.estimator_others_only and not (a.estimator_residual and a.estimator_equivariant):
+        raise ConfigError(
+            "algo.estimator_others_only=true needs algo.estimator_residual=true and "
+            f"algo.estimator_equivariant=true (got {a.estimator_residual} and "
+            f"{a.estimator_equivariant}): V_G,i = V_i + one MLP of the others' mean value"
+        )
+    if a.estimator_equivariant and cfg.env.n_robots < 2:
+        raise ConfigError(
+            f"algo.estimator_equivariant=true needs env.n_robots >= 2 (got {cfg.env.n_robots}): "
+            "it reads the other robots' mean value"
+        )
 
 
 # ---------------------------------------------------------------------------------------------
