@@ -107,12 +107,20 @@ def mixer_module(n_agents: int, mixer: str, state_dim: int) -> TensorDictModule:
 
 def build(name: str, n_agents: int, state_dim: int):
     if name.startswith("gdq"):
+        per_agent = name in ("gdq-per-agent", "gdq-others-only")
+        shared = name == "gdq-others-only"  # V_G,i = V_i + one MLP of the others' mean value
         estimator = TensorDictModule(
-            GlobalValueMixer(n_agents),
+            GlobalValueMixer(
+                n_agents,
+                per_agent=per_agent,
+                residual=shared,
+                equivariant=shared,
+                others_only=shared,
+            ),
             in_keys=[("agents", "state_value")],
             out_keys=["state_value"],
         )
-        return GDQLoss(agent_net(n_agents), estimator, agent_target=name == "gdq")
+        return GDQLoss(agent_net(n_agents), estimator, agent_target=name != "gdq-notarget")
     if name == "iql":
         return BranchingDQNLoss(agent_net(n_agents))
     if name.startswith("torchrl-"):
@@ -130,6 +138,8 @@ def build(name: str, n_agents: int, state_dim: int):
 ALGORITHMS = {
     "gdq": "GDQLoss, defaults (agent target net, double Q): 3 agent passes",
     "gdq-notarget": "GDQLoss(agent_target=False), the paper's simplification: 2 agent passes",
+    "gdq-per-agent": "GDQLoss, one V_G,i per robot (the navigation training default): 3 passes",
+    "gdq-others-only": "GDQLoss, V_G,i = V_i + one shared MLP of the others' mean V_j: 3 passes",
     "torchrl-vdn": "torchrl QMixerLoss + VDNMixer (no double Q): 2 agent passes",
     "torchrl-qmix": "torchrl QMixerLoss + QMixer (no double Q): 2 agent passes",
     "iql": "BranchingDQNLoss, independent double DQN: 3 agent passes",
@@ -200,7 +210,8 @@ def main() -> None:
         print(f"  {name}: {label}")
     header = (
         "| N | " + " | ".join(ALGORITHMS) + " | gdq / torchrl-vdn | gdq / torchrl-qmix "
-        "| gdq-notarget / torchrl-vdn | gdq-notarget / torchrl-qmix | gdq / vdn | gdq / qmix |"
+        "| gdq-notarget / torchrl-vdn | gdq-notarget / torchrl-qmix | gdq / vdn | gdq / qmix "
+        "| gdq-per-agent / iql | gdq-others-only / iql |"
     )
     print(header)
     print("|" + "---|" * (header.count("|") - 1))
@@ -216,6 +227,8 @@ def main() -> None:
             ms["gdq-notarget"] / qmix,
             ms["gdq"] / ms["vdn"],
             ms["gdq"] / ms["qmix"],
+            ms["gdq-per-agent"] / ms["iql"],
+            ms["gdq-others-only"] / ms["iql"],
         ]
         print(
             f"| {n} | "
