@@ -160,6 +160,9 @@ def test_estimator_switch_combinations_are_checked():
     assert "(got True and False)" in str(err.value)
     with pytest.raises(ConfigError, match=r"needs env.n_robots >= 2 \(got 1\)"):
         load_config(overrides=["algo.estimator_equivariant=true", "env.n_robots=1"])
+    # the baselines build no estimator: its switches do not stop them
+    iql = load_config(overrides=["algo=iql", "algo.estimator_equivariant=true", "env.n_robots=1"])
+    assert iql.algo.name == "iql" and iql.env.n_robots == 1
 
 
 def test_estimator_switches_reach_the_loss():

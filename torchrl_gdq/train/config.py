@@ -342,7 +342,14 @@ def _check_ranges(cfg: TrainConfig) -> None:
             f"model.core='stack' needs env.history >= 2 (got {cfg.env.history}): "
             "the stacked core reads the last env.history observations side by side"
         )
+    _check_estimator(cfg)
+
+
+def _check_estimator(cfg: TrainConfig) -> None:
+    """The GDQ estimator's switches that only work together (the baselines build no estimator)."""
     a = cfg.algo
+    if a.name != "gdq":
+        return
     if a.estimator_others_only and not (a.estimator_residual and a.estimator_equivariant):
         raise ConfigError(
             "algo.estimator_others_only=true needs algo.estimator_residual=true and "
