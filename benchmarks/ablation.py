@@ -39,6 +39,7 @@ OTHERS_ONLY = [
     "algo.estimator_equivariant=true",
     "algo.estimator_others_only=true",
 ]
+BRANCH_MEAN = "algo.branch_loss=mean"  # fit mean_d Q_i^d(s, a_d), not every branch, to y_i
 REACH = (80, 90, 95)  # success thresholds whose first passage is timed (the issue's goals)
 DECLINE_WINDOW_S = 180.0  # the span of the success means whose best and last are compared
 ROWS: dict[str, tuple[str, str, list[str]]] = {
@@ -108,6 +109,17 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
         "MLP of the others' mean V_j",
         "gdq",
         [GEODESIC, SHARED, *OTHERS_ONLY],
+    ),
+    "others-only-mean-geodesic": (
+        "GDQ, progress around obstacles, V_G,i = V_i + one shared MLP of the others' mean V_j, "
+        "the mean of the branches' Q fitted",
+        "gdq",
+        [GEODESIC, *OTHERS_ONLY, BRANCH_MEAN],
+    ),
+    "iql-mean-geodesic": (
+        "IQL, progress around obstacles, the mean of the branches' Q fitted",
+        "iql",
+        [GEODESIC, BRANCH_MEAN],
     ),
     "w0.5-geodesic": (
         "GDQ, progress around obstacles, half V_G,i' half V_i' (w=0.5)",

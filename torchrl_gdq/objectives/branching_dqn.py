@@ -29,6 +29,9 @@ class BranchingDQNLoss(BranchingQLossBase):
             ``False`` uses the online net, detached. Defaults to ``True``.
         loss_function: ``"l2"``, ``"smooth_l1"`` (or ``"l1"``). Defaults to ``"l2"``.
         priority_reduction: ``"mean"`` or ``"max"`` of ``|td|`` over agents and branches.
+        branch_loss: ``"each"``: every branch's ``Q_i^d(s, a_d)`` is fitted to ``y_i``
+            (Tavakoli et al.); ``"mean"``: their mean, the robot's value of its joint action
+            ``V_i + mean_d Ã_i^d(s, a_d)`` (the utility VDN and QMIX mix). Defaults to ``"each"``.
         group: the agent group's name. Defaults to ``"agents"``.
         use_prioritized_weights: weight by ``priority_weight`` when present (``"auto"``).
 
@@ -66,6 +69,7 @@ class BranchingDQNLoss(BranchingQLossBase):
         agent_target: bool = True,
         loss_function: str = "l2",
         priority_reduction: Literal["mean", "max"] = "mean",
+        branch_loss: Literal["each", "mean"] = "each",
         group: str = "agents",
         use_prioritized_weights: bool | Literal["auto"] = "auto",
     ):
@@ -75,6 +79,7 @@ class BranchingDQNLoss(BranchingQLossBase):
             agent_target=agent_target,
             loss_function=loss_function,
             priority_reduction=priority_reduction,
+            branch_loss=branch_loss,
             group=group,
             use_prioritized_weights=use_prioritized_weights,
         )
@@ -85,7 +90,7 @@ class BranchingDQNLoss(BranchingQLossBase):
         value, _, action_value = self._agent_outputs(
             tensordict, self.agent_network_params, tr.action
         )
-        chosen = chosen_action_value(action_value, tr.action)  # [*B, N, D]
+        chosen = self._regressed(chosen_action_value(action_value, tr.action))  # [*B, N, D or 1]
         nxt = self._next_values(tensordict, tr.action)
         target = self._agent_target(tr, nxt.state_value + nxt.advantage)  # [*B, N, 1]
         td_error = (target - chosen).detach()

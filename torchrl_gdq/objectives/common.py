@@ -21,6 +21,7 @@ from torchrl.objectives.utils import ValueEstimators, distance_loss
 
 LOSS_FUNCTIONS = ("l2", "smooth_l1", "l1")
 PRIORITY_REDUCTIONS = ("mean", "max")
+BRANCH_LOSSES = ("each", "mean")
 TEAM_REWARDS = ("mean", "sum")
 
 
@@ -189,12 +190,14 @@ class BranchingQLossBase(LossModule):
         agent_target: bool = True,
         loss_function: str = "l2",
         priority_reduction: str = "mean",
+        branch_loss: Literal["each", "mean"] = "each",
         group: str = "agents",
         use_prioritized_weights: bool | Literal["auto"] = "auto",
     ):
         super().__init__()
         _check_choice("loss_function", loss_function, LOSS_FUNCTIONS)
         _check_choice("priority_reduction", priority_reduction, PRIORITY_REDUCTIONS)
+        _check_choice("branch_loss", branch_loss, BRANCH_LOSSES)
         _check_choice("use_prioritized_weights", use_prioritized_weights, (True, False, "auto"))
         if not isinstance(agent_network, TensorDictModule):
             raise TypeError(
@@ -203,6 +206,7 @@ class BranchingQLossBase(LossModule):
             )
         self.loss_function = loss_function
         self.priority_reduction = priority_reduction
+        self.branch_loss = branch_loss
         self.use_prioritized_weights = use_prioritized_weights
         self.agent_target = bool(agent_target)
         self.group = group
@@ -340,6 +344,13 @@ class BranchingQLossBase(LossModule):
         return NextValues(value, value_online, centred.gather(-1, best).mean(dim=-2))
 
     # -- targets, losses, priorities --------------------------------------------------
+    def _regressed(self, chosen: torch.Tensor) -> torch.Tensor:
+        """What is fitted to ``y_i``: every branch's ``Q_i^d(s, a_d)`` ``[*B, N, D]``
+        (``branch_loss="each"``, Tavakoli et al.) or their mean ``[*B, N, 1]`` (``"mean"``:
+        the robot's value of its joint action, ``V_i + mean_d Ã_i^d(s, a_d)``, as its target's
+        bootstrap is built and as VDN and QMIX mix it)."""
+        return chosen if self.branch_loss == "each" else chosen.mean(dim=-1, keepdim=True)
+
     @staticmethod
     def _agent_target(transition: Transition, bootstrap: torch.Tensor) -> torch.Tensor:
         """``y_i = G_i + gamma^n (1 - term_i) * bootstrap_i``, all ``[*B, N, 1]``."""

@@ -70,6 +70,9 @@ class GDQLoss(BranchingQLossBase):
             ``"none"`` = 1 (ablation). Defaults to ``"survival"``.
         loss_function: ``"l2"``, ``"smooth_l1"`` (or ``"l1"``). Defaults to ``"l2"``.
         priority_reduction: ``"mean"`` or ``"max"`` of ``|td|`` over agents and branches.
+        branch_loss: ``"each"``: every branch's ``Q_i^d(s, a_d)`` is fitted to ``y_i``
+            (Tavakoli et al.); ``"mean"``: their mean, the robot's value of its joint action
+            ``V_i + mean_d Ã_i^d(s, a_d)`` (the utility VDN and QMIX mix). Defaults to ``"each"``.
         group: the agent group's name. Defaults to ``"agents"``.
         use_prioritized_weights: weight by ``priority_weight`` when present (``"auto"``).
 
@@ -134,6 +137,7 @@ class GDQLoss(BranchingQLossBase):
         global_termination: Literal["survival", "all", "none"] = "survival",
         loss_function: str = "l2",
         priority_reduction: Literal["mean", "max"] = "mean",
+        branch_loss: Literal["each", "mean"] = "each",
         group: str = "agents",
         use_prioritized_weights: bool | Literal["auto"] = "auto",
     ):
@@ -143,6 +147,7 @@ class GDQLoss(BranchingQLossBase):
             agent_target=agent_target,
             loss_function=loss_function,
             priority_reduction=priority_reduction,
+            branch_loss=branch_loss,
             group=group,
             use_prioritized_weights=use_prioritized_weights,
         )
@@ -201,7 +206,7 @@ class GDQLoss(BranchingQLossBase):
         value, _, action_value = self._agent_outputs(
             tensordict, self.agent_network_params, tr.action
         )
-        chosen = chosen_action_value(action_value, tr.action)  # [*B, N, D]
+        chosen = self._regressed(chosen_action_value(action_value, tr.action))  # [*B, N, D or 1]
         nxt = self._next_values(tensordict, tr.action)
         with torch.no_grad():
             next_value = (

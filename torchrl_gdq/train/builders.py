@@ -276,10 +276,11 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
             global_termination=a.global_termination,
             next_value_from=None if a.next_value_from == "auto" else a.next_value_from,
             estimator_target=a.estimator_target,
+            branch_loss=a.branch_loss,
             **common,
         )
     elif a.name == "iql":
-        loss = BranchingDQNLoss(qnet, **common)
+        loss = BranchingDQNLoss(qnet, branch_loss=a.branch_loss, **common)
     else:
         if a.name == "vdn":
             mixer_net = VDNMixer(n_agents=cfg.env.n_robots, device=cfg.device)

@@ -88,6 +88,9 @@ class AlgoConfig:
     n_step: int = 10  # 3 learned slower (docs/gdq-stability.md)
     loss_function: Literal["l2", "smooth_l1"] = "smooth_l1"
     agent_target: bool = True  # per-robot target network with double-Q selection
+    # GDQ and IQL: fit every branch's Q_i^d(s, a_d) to y_i (each), or their mean (VDN and QMIX's
+    # utility, which they always mix)
+    branch_loss: Literal["each", "mean"] = "each"
     target_update: Literal["soft", "hard"] = "soft"
     tau: float = 0.005  # soft update rate
     hard_update_interval: int = 500  # optimisation steps between hard updates
@@ -500,6 +503,7 @@ ADDED_KEYS: dict[str, dict[str, Any]] = {
         "estimator_equivariant": False,
         "estimator_others_only": False,
         "estimator_target": True,
+        "branch_loss": "each",
     },
 }
 
