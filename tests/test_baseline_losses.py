@@ -33,15 +33,16 @@ def _set_stub_target(loss, D):
 
 
 @pytest.mark.parametrize(
-    "D, agent_target, steps, weight, loss_function",
+    "D, agent_target, steps, weight, loss_function, branch_loss",
     [
-        (1, True, None, None, "l2"),
-        (2, True, [[3], [1], [2]], [0.5, 1.0, 0.25], "l2"),
-        (2, False, [[3], [3], [3]], None, "smooth_l1"),
+        (1, True, None, None, "l2", "each"),
+        (2, True, [[3], [1], [2]], [0.5, 1.0, 0.25], "l2", "each"),
+        (2, False, [[3], [3], [3]], None, "smooth_l1", "each"),
+        (2, True, [[3], [1], [2]], [0.5, 1.0, 0.25], "smooth_l1", "mean"),
     ],
 )
 def test_iql_matches_hand_computation(
-    D, agent_target, steps, weight, loss_function, stub_qnet, make_batch, hand
+    D, agent_target, steps, weight, loss_function, branch_loss, stub_qnet, make_batch, hand
 ):
     data = make_batch(
         B,
@@ -54,7 +55,11 @@ def test_iql_matches_hand_computation(
         seed=5,
     )
     loss = BranchingDQNLoss(
-        stub_qnet(D, K), gamma=GAMMA, agent_target=agent_target, loss_function=loss_function
+        stub_qnet(D, K),
+        gamma=GAMMA,
+        agent_target=agent_target,
+        loss_function=loss_function,
+        branch_loss=branch_loss,
     )
     target = _set_stub_target(loss, D) if agent_target else None
     agents = hand.agents(data, D, K, target)
@@ -64,7 +69,7 @@ def test_iql_matches_hand_computation(
         tds = [
             G[b][i] + disc[b] * alive[b][i] * (a["v_next"] + a["adv_next"]) - q
             for i, a in enumerate(row)
-            for q in a["q"]
+            for q in (a["q"] if branch_loss == "each" else [sum(a["q"]) / D])
         ]
         losses.append(sum(hand.elementwise(t, loss_function) for t in tds) / len(tds))
         prio.append([sum(abs(t) for t in tds) / len(tds)])
@@ -209,6 +214,10 @@ def test_baseline_switches_are_checked():
         BranchingMixerDQNLoss(_real_net(), VDNMixer(3, device="cpu"))
     with pytest.raises(TypeError, match="agent_network"):
         BranchingDQNLoss(MultiAgentDuelingNet(6, 3, 2, K))
+    with pytest.raises(
+        ValueError, match=r"branch_loss must be one of \('each', 'mean'\), got 'sum'"
+    ):
+        BranchingDQNLoss(_real_net(), branch_loss="sum")
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")

@@ -140,13 +140,16 @@ def test_chosen_training_defaults_are_pinned():
         True,
     )
     assert not a.estimator_others_only
+    assert a.branch_loss == "each"  # every branch fitted to y_i (Tavakoli et al.)
     small = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[8]"])
     env = builders.make_env(small)
     loss, _ = builders.make_loss(small, builders.make_qnet(small, env), env)
     assert loss.global_value_weight == 1.0 and loss.team_reward == "mean"
     assert loss.global_value_network.module.per_agent  # one V_G,i per robot
     assert loss.global_termination == "survival" and loss.next_value_from == "target"
-    assert loss.agent_target
+    assert loss.agent_target and loss.branch_loss == "each"
+    iql = load_config(overrides=["algo=iql", "algo.branch_loss=mean", "env.n_robots=2"])
+    assert builders.make_loss(iql, builders.make_qnet(iql, env), env)[0].branch_loss == "mean"
     for algo, termination in (("qmix", "survival"), ("vdn", "agents")):
         mixed = load_config(overrides=[f"algo={algo}", "env.n_robots=2", "env.num_envs=2"])
         assert mixed.algo.mixer_termination == "auto"

@@ -35,8 +35,9 @@ def reference(data: TensorDict, D: int, case: dict, hand) -> dict:
             G[b][i] + disc[b] * alive[b][i] * (w * vg_next + (1 - w) * a[v_key] + a["adv_next"])
             for i, a in enumerate(row)
         ]
-        tds = [y[i] - q for i, a in enumerate(row) for q in a["q"]]
-        agent_losses.append(sum(hand.elementwise(t, lf) for t in tds) / (N * D))
+        fitted = (lambda a: a["q"]) if case["branch"] == "each" else (lambda a: [sum(a["q"]) / D])
+        tds = [y[i] - q for i, a in enumerate(row) for q in fitted(a)]
+        agent_losses.append(sum(hand.elementwise(t, lf) for t in tds) / len(tds))
         abs_tds = [abs(t) for t in tds]
         priorities.append(
             max(abs_tds) if case["priority"] == "max" else sum(abs_tds) / len(abs_tds)
@@ -70,6 +71,7 @@ def _gdq(stub_qnet, linear_mixer, D: int, case: dict) -> GDQLoss:
         global_termination=case["termination"],
         loss_function=case["loss_function"],
         priority_reduction=case["priority"],
+        branch_loss=case["branch"],
     )
     est = loss.global_value_network_params["module"]
     est["coef"].data.copy_(torch.tensor(EST_ONLINE[0]))
@@ -96,6 +98,7 @@ BASE = dict(
     termination="survival",
     loss_function="l2",
     priority="mean",
+    branch="each",
     terminated=None,
     steps=None,
     weight=None,
@@ -128,6 +131,15 @@ CASES = {
         D=2, terminated=ALL_TERMINAL, steps=[[3], [1], [3]], w=0.5, weight=[1.0, 0.3, 0.6]
     ),
     "D2-online-estimator-terminal": dict(D=2, terminated=SOME_TERMINAL, estimator_target=False),
+    "D2-branch-mean-terminal-huber-PER-max": dict(
+        D=2,
+        terminated=SOME_TERMINAL,
+        steps=[[3], [1], [3]],
+        branch="mean",
+        loss_function="smooth_l1",
+        weight=[0.2, 1.0, 0.5],
+        priority="max",
+    ),
     "D1-all-n3": dict(D=1, terminated=ALL_TERMINAL, steps=[[3], [3], [3]], termination="all"),
 }
 
