@@ -1,6 +1,7 @@
 """Config validation: unknown keys, wrong types and impossible values name the key and value."""
 
 import pytest
+import torch
 
 from torchrl_gdq.train.config import (
     ConfigError,
@@ -187,3 +188,22 @@ def test_estimator_switches_reach_the_loss():
     mixer = loss.global_value_network.module
     assert mixer.equivariant and mixer.residual and mixer.per_agent and mixer.others_only
     assert not loss.estimator_target and updater._target_names == ["target_agent_network_params"]
+
+
+def test_estimator_widths_reach_the_mixer():
+    from torchrl_gdq.train import builders
+
+    def widths(cells: str) -> list[int]:
+        cfg = load_config(
+            overrides=["env.n_robots=2", "env.num_envs=2", f"algo.estimator_num_cells={cells}"]
+        )
+        env = builders.make_env(cfg)
+        loss, _ = builders.make_loss(cfg, builders.make_qnet(cfg, env), env)
+        net = loss.global_value_network.module.net
+        return [layer.out_features for layer in net if isinstance(layer, torch.nn.Linear)]
+
+    assert widths("[64, 64]") == [64, 64, 2] and load_config().algo.estimator_num_cells == (64, 64)
+    assert widths("[8]") == [8, 2]
+    assert widths("[]") == [2]  # one linear layer
+    with pytest.raises(ConfigError, match=r"algo.estimator_num_cells=\(8, 0\) is not allowed"):
+        load_config(overrides=["algo.estimator_num_cells=[8, 0]"])

@@ -263,6 +263,7 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
                 residual=a.estimator_residual,
                 equivariant=a.estimator_equivariant,
                 others_only=a.estimator_others_only,
+                num_cells=a.estimator_num_cells,
                 device=cfg.device,
             ),
             in_keys=[(GROUP, "state_value")],

@@ -105,6 +105,8 @@ class AlgoConfig:
     estimator_equivariant: bool = False
     # with both above: V_G,i = V_i + the MLP of the others' mean, the own value's weight fixed at 1
     estimator_others_only: bool = False
+    # the estimator MLP's hidden widths (the paper: two of 64; [] is one linear layer)
+    estimator_num_cells: tuple[int, ...] = (64, 64)
     estimator_target: bool = True  # V_G' from the estimator's target copy (the paper), or online
     team_reward: Literal["mean", "sum"] = "mean"
     global_termination: Literal["survival", "all", "none"] = "survival"
@@ -282,6 +284,10 @@ _RANGES: dict[str, tuple[typing.Callable[[Any], bool], str]] = {
     "algo.hard_update_interval": (lambda v: v >= 1, "an integer >= 1"),
     "algo.global_value_weight": (lambda v: 0.0 <= v <= 1.0, "a float in [0, 1]"),
     "algo.mixing_embed_dim": (lambda v: v >= 1, "an integer >= 1"),
+    "algo.estimator_num_cells": (
+        lambda v: all(c >= 1 for c in v),
+        "positive layer widths ([] for one linear layer)",
+    ),
     "replay.capacity": (lambda v: v >= 1, "an integer >= 1"),
     "replay.batch_size": (lambda v: v >= 1, "an integer >= 1"),
     "replay.alpha": (lambda v: v >= 0.0, "a float >= 0"),
@@ -504,6 +510,7 @@ ADDED_KEYS: dict[str, dict[str, Any]] = {
         "estimator_others_only": False,
         "estimator_target": True,
         "branch_loss": "each",
+        "estimator_num_cells": [64, 64],
     },
 }
 
