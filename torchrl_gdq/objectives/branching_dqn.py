@@ -16,7 +16,8 @@ class BranchingDQNLoss(BranchingQLossBase):
     ``y_i = G_i + gamma^n (1 - term_i) mean_d Q'_i^d(s', a*_d)`` with ``a*_d`` the online
     per-branch argmax and ``Q'`` the target net (``agent_target=True``) or the online net,
     detached (the mean-over-branches target of Tavakoli et al., 2018). The loss is the mean
-    over batch (PER-weighted), agents and branches of ``loss_function(y_i, Q_i^d(s, a_d))``:
+    over batch (PER-weighted), agents and branches of ``loss_function(y_i, Q_i^d(s, a_d))``
+    (or of ``loss_function(y_i, mean_d Q_i^d(s, a_d))``, ``branch_loss="mean"``):
     the same target as :class:`~torchrl_gdq.objectives.GDQLoss` with
     ``global_value_weight=0``. Priorities as GDQ's.
 

@@ -32,7 +32,8 @@ class GDQLoss(BranchingQLossBase):
       with ``V_part_i = w V_G' + (1 - w) V_i(s')``, ``V_G' = f_c'([V_1(s') .. V_N(s')])``
       (the estimator's *target* parameters), ``Ã`` the centred advantage and ``a*_d`` the
       online per-branch argmax; ``loss_agents`` = mean over batch (PER-weighted), agents and
-      branches of ``loss_function(y_i, Q_i^d(s, a_d))``;
+      branches of ``loss_function(y_i, Q_i^d(s, a_d))`` (with ``branch_loss="mean"``, of
+      ``loss_function(y_i, mean_d Q_i^d(s, a_d))``);
     - estimator target ``y_c = R + gamma^n M f_c'(v')`` for ``V_G(v)``, ``v = [V_i(s)]``
       detached, ``R`` the mean (or sum) of the ``G_i`` and ``M`` the termination mask;
       ``loss_global`` = mean (PER-weighted) of ``loss_function(y_c, V_G(v))``;
