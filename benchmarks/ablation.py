@@ -116,6 +116,12 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
         "gdq",
         [GEODESIC, *OTHERS_ONLY, BRANCH_MEAN],
     ),
+    "others-only-linear-mean-geodesic": (
+        "GDQ, progress around obstacles, V_G,i = V_i + a linear map of the others' mean V_j, "
+        "the mean of the branches' Q fitted",
+        "gdq",
+        [GEODESIC, *OTHERS_ONLY, "algo.estimator_num_cells=[]", BRANCH_MEAN],
+    ),
     "iql-mean-geodesic": (
         "IQL, progress around obstacles, the mean of the branches' Q fitted",
         "iql",
