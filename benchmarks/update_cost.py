@@ -106,9 +106,10 @@ def mixer_module(n_agents: int, mixer: str, state_dim: int) -> TensorDictModule:
 
 
 def build(name: str, n_agents: int, state_dim: int):
+    branch_loss = "mean" if name.endswith("-mean") else "each"
     if name.startswith("gdq"):
-        per_agent = name in ("gdq-per-agent", "gdq-others-only")
-        shared = name == "gdq-others-only"  # V_G,i = V_i + one MLP of the others' mean value
+        per_agent = name.startswith(("gdq-per-agent", "gdq-others-only"))
+        shared = name.startswith("gdq-others-only")  # V_G,i = V_i + f_c(the others' mean value)
         estimator = TensorDictModule(
             GlobalValueMixer(
                 n_agents,
@@ -116,13 +117,19 @@ def build(name: str, n_agents: int, state_dim: int):
                 residual=shared,
                 equivariant=shared,
                 others_only=shared,
+                num_cells=() if "-linear" in name else (64, 64),
             ),
             in_keys=[("agents", "state_value")],
             out_keys=["state_value"],
         )
-        return GDQLoss(agent_net(n_agents), estimator, agent_target=name != "gdq-notarget")
-    if name == "iql":
-        return BranchingDQNLoss(agent_net(n_agents))
+        return GDQLoss(
+            agent_net(n_agents),
+            estimator,
+            agent_target=name != "gdq-notarget",
+            branch_loss=branch_loss,
+        )
+    if name.startswith("iql"):
+        return BranchingDQNLoss(agent_net(n_agents), branch_loss=branch_loss)
     if name.startswith("torchrl-"):
         local = TensorDictSequential(agent_net(n_agents), JointUtility())
         mixer = mixer_module(n_agents, name.split("-")[1], state_dim)
@@ -143,6 +150,9 @@ ALGORITHMS = {
     "torchrl-vdn": "torchrl QMixerLoss + VDNMixer (no double Q): 2 agent passes",
     "torchrl-qmix": "torchrl QMixerLoss + QMixer (no double Q): 2 agent passes",
     "iql": "BranchingDQNLoss, independent double DQN: 3 agent passes",
+    "gdq-others-only-linear-mean": "GDQLoss, V_G,i = V_i + a linear map of the others' mean V_j, "
+    "the branches' mean Q fitted (branch_loss='mean'): 3 passes",
+    "iql-mean": "BranchingDQNLoss(branch_loss='mean'): 3 agent passes",
     "vdn": "BranchingMixerDQNLoss + VDNMixer (double Q, per-robot masking): 3 agent passes",
     "qmix": "BranchingMixerDQNLoss + QMixer (double Q, per-robot masking): 3 agent passes",
 }
@@ -211,7 +221,7 @@ def main() -> None:
     header = (
         "| N | " + " | ".join(ALGORITHMS) + " | gdq / torchrl-vdn | gdq / torchrl-qmix "
         "| gdq-notarget / torchrl-vdn | gdq-notarget / torchrl-qmix | gdq / vdn | gdq / qmix "
-        "| gdq-per-agent / iql | gdq-others-only / iql |"
+        "| gdq-per-agent / iql | gdq-others-only / iql | gdq-others-only-linear-mean / iql-mean |"
     )
     print(header)
     print("|" + "---|" * (header.count("|") - 1))
@@ -229,6 +239,7 @@ def main() -> None:
             ms["gdq"] / ms["qmix"],
             ms["gdq-per-agent"] / ms["iql"],
             ms["gdq-others-only"] / ms["iql"],
+            ms["gdq-others-only-linear-mean"] / ms["iql-mean"],
         ]
         print(
             f"| {n} | "
