@@ -125,6 +125,7 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
             gamma=gamma,
             agent_target=agent_target,
             loss_function=loss_function,
+            branch_loss="mean",  # the utility the mixer mixes
             group=group,
             use_prioritized_weights=use_prioritized_weights,
         )
@@ -172,7 +173,7 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
         value, _, action_value = self._agent_outputs(
             tensordict, self.agent_network_params, tr.action
         )
-        utility = chosen_action_value(action_value, tr.action).mean(dim=-1, keepdim=True)
+        utility = self._regressed(chosen_action_value(action_value, tr.action))  # [*B, N, 1]
         q_tot = self._mix(tensordict, utility, self.mixer_network_params)  # [*B, 1]
         nxt = self._next_values(tensordict, tr.action)
         with torch.no_grad():
