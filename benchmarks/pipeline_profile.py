@@ -140,10 +140,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     )
     p.add_argument("overrides", nargs="*", help="key=value config overrides for every run")
     p.add_argument("--seconds", type=float, default=60.0, help="training seconds per run")
-    p.add_argument("--repeats", type=int, default=2, help="A B pairs of the process comparison")
+    p.add_argument(
+        "--repeats", type=int, default=2, help="A B pairs of the process comparison (0: none)"
+    )
     p.add_argument("--skip-profile", action="store_true")
     p.add_argument("--json", default="runs/bench/pipeline_profile.json")
     a = p.parse_args(argv)
+    if a.repeats < 0:
+        p.error(f"--repeats must be >= 0 (0 skips the process comparison), got {a.repeats}")
     os.environ.setdefault("WANDB_MODE", "offline")
     threads = load_config(overrides=a.overrides).threads
     out: dict[str, Any] = {
@@ -163,19 +167,27 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         )
         for name, sec in sorted(prof["stages_s"].items(), key=lambda kv: -kv[1]):
             print(f"| {name} | {sec:.1f} | {sec / total:.0%} | {1e6 * sec / prof['frames']:.0f} |")
+    if a.repeats:
+        out["collector_process"] = compare_processes(a.overrides, a.seconds, a.repeats)
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(out, indent=2))
+    return out
+
+
+def compare_processes(overrides: list[str], seconds: float, repeats: int) -> dict[str, Any]:
+    """``collector_processes`` 0 and 1 trained A B A B: the runs, medians and ratio (printed)."""
     runs: dict[int, list[dict[str, float]]] = {0: [], 1: []}
-    for _ in range(a.repeats):
+    for _ in range(repeats):
         for processes in (0, 1):  # A B A B
-            runs[processes].append(throughput(a.overrides, a.seconds, processes))
+            runs[processes].append(throughput(overrides, seconds, processes))
     med = {
         k: {m: statistics.median(r[m] for r in v) for m in ("frames_per_s", "updates_per_s")}
         for k, v in runs.items()
     }
-    out["collector_process"] = {"runs": runs, "median": med}
     ratio = med[1]["frames_per_s"] / med[0]["frames_per_s"]
-    out["collector_process"]["ratio"] = ratio
     print(
-        f"\n## A collector process ({a.repeats} x A B, {a.seconds:.0f} s each)\n\n"
+        f"\n## A collector process ({repeats} x A B, {seconds:.0f} s each)\n\n"
         "| collector_processes | env steps/s (median) | updates/s | all runs (env steps/s) |\n"
         "|---|---|---|---|"
     )
@@ -183,10 +195,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         rates = ", ".join(f"{r['frames_per_s']:.0f}" for r in v)
         print(f"| {k} | {med[k]['frames_per_s']:.0f} | {med[k]['updates_per_s']:.1f} | {rates} |")
     print(f"\nratio (1 / 0): {ratio:.2f}x")
-    if a.json:
-        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps(out, indent=2))
-    return out
+    return {"runs": runs, "median": med, "ratio": ratio}
 
 
 if __name__ == "__main__":
