@@ -1,4 +1,10 @@
-"""GDQ stability ablation: each row flips one switch of the chosen defaults (or is a baseline).
+"""GDQ stability ablation: each row flips one switch of GDQ's defaults (or is a baseline).
+
+The row ``defaults`` is GDQ with today's defaults; ``others-only-linear-mean-geodesic`` is the
+same config, and ``iql-mean-geodesic``, ``vdn-geodesic`` and ``qmix-geodesic`` are the baselines
+with the same defaults. Every other row was made, before session 12, as a flip of the paper's
+reading (the row ``paper``: an MLP estimator over all V_j, progress in a straight line, every
+branch fitted), so it starts from ``PAPER`` and keeps its meaning and its runs' configs.
 
 Every row x robot count x seed is a resumable sweep run (``torchrl_gdq.bench.sweep``) trained for
 a wall-clock budget on the `train` map and evaluated greedily on the unseen `test` map. The table
@@ -9,7 +15,7 @@ seeds) per robot count. ``--compare`` adds each row's difference to reference ro
 bootstrap CIs over the seeds (``compare.md``, and ``compare.png`` with every seed's value).
 
     python benchmarks/ablation.py --robots 2 4 --seeds 0 1 2 --budget 900 --marks 300 900
-    python benchmarks/ablation.py --rows defaults iql joint --budget 300 --marks 300
+    python benchmarks/ablation.py --rows defaults iql-mean-geodesic --budget 300 --marks 300
     python benchmarks/ablation.py --list            # the rows and their overrides
     python benchmarks/ablation.py --report-only     # tables and plot from finished runs
     python benchmarks/ablation.py --report-only --rows geodesic --compare iql-geodesic \
@@ -40,10 +46,20 @@ OTHERS_ONLY = [
     "algo.estimator_others_only=true",
 ]
 BRANCH_MEAN = "algo.branch_loss=mean"  # fit mean_d Q_i^d(s, a_d), not every branch, to y_i
+# GDQ's defaults until session 12, the paper's reading: an MLP estimator over all V_j, the
+# progress reward in a straight line, every branch fitted to y_i
+PAPER = [
+    "env.progress=euclidean",
+    "algo.branch_loss=each",
+    "algo.estimator_residual=false",
+    "algo.estimator_equivariant=false",
+    "algo.estimator_others_only=false",
+    "algo.estimator_num_cells=[64,64]",
+]
 REACH = (80, 90, 95)  # success thresholds whose first passage is timed (the issue's goals)
 DECLINE_WINDOW_S = 180.0  # the span of the success means whose best and last are compared
-ROWS: dict[str, tuple[str, str, list[str]]] = {
-    "defaults": ("GDQ, chosen defaults (one V_G,i per robot, w=1)", "gdq", []),
+_FLIPS_OF_PAPER: dict[str, tuple[str, str, list[str]]] = {
+    "paper": ("GDQ, the paper's reading (the defaults until session 12)", "gdq", []),
     "iql": ("IQL (independent dueling DDQN)", "iql", []),
     "vdn": ("VDN", "vdn", []),
     "qmix": ("QMIX", "qmix", []),
@@ -192,6 +208,17 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     "hard-target": ("GDQ, hard target updates", "gdq", ["algo.target_update=hard"]),
     "no-clip": ("GDQ, no gradient clipping", "gdq", ["optim.grad_clip=0"]),
     "cosine-lr": ("GDQ, cosine learning-rate decay", "gdq", ["optim.lr_schedule=cosine"]),
+}
+ROWS: dict[str, tuple[str, str, list[str]]] = {
+    "defaults": (
+        "GDQ, chosen defaults (V_G,i = V_i + a linear map of the others' mean V_j)",
+        "gdq",
+        [],
+    ),
+    **{
+        slug: (label, algo, [*PAPER, *overrides])
+        for slug, (label, algo, overrides) in _FLIPS_OF_PAPER.items()
+    },
 }
 
 BASE = {

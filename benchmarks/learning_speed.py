@@ -6,13 +6,16 @@ env steps until the 100-epoch training success first reaches 80 %, the time to 9
 peak (peak - final), the decline of the 3-minute means (the best against the last: a sustained
 decline, not the window's noise), and the unseen-map evaluation (success %, reward, steps,
 collision %), mean ± std over seeds. The runs are the algorithm rows of
-``benchmarks/ablation.py`` (``defaults`` is GDQ with the chosen defaults) in the same results
-folder, so one sweep serves both tables; finished runs are skipped, killed ones resumed.
+``benchmarks/ablation.py`` in the same results folder, so one sweep serves both tables;
+finished runs are skipped, killed ones resumed. ``--protocol`` picks the rows: ``defaults``
+(every algorithm with today's defaults), ``paper`` (the paper's reading, the defaults until
+session 12: straight-line progress, every branch fitted, the MLP estimator) or
+``paper-geodesic`` (that with the progress measured around obstacles).
 
     python benchmarks/learning_speed.py --algos gdq iql vdn qmix --robots 2 4 --seeds 0 1 2 \\
         --budget 900
     python benchmarks/learning_speed.py --report-only
-    python benchmarks/learning_speed.py --progress geodesic --report-only   # the *-geodesic rows
+    python benchmarks/learning_speed.py --protocol paper-geodesic --report-only
 """
 
 from __future__ import annotations
@@ -25,9 +28,18 @@ from pathlib import Path
 
 from ablation import DECLINE_HEAD, collect, pm, run_rows
 
-ROW_OF = {"gdq": "defaults", "iql": "iql", "vdn": "vdn", "qmix": "qmix"}
-# env.progress=geodesic: the same algorithms with the progress reward measured around obstacles
-GEODESIC_ROW_OF = {algo: ("geodesic" if algo == "gdq" else f"{algo}-geodesic") for algo in ROW_OF}
+# protocol -> algorithm -> its ablation row
+ROWS_OF = {
+    "defaults": {
+        "gdq": "defaults",
+        "iql": "iql-mean-geodesic",  # the baselines' rows with today's defaults
+        "vdn": "vdn-geodesic",
+        "qmix": "qmix-geodesic",
+    },
+    "paper": {"gdq": "paper", "iql": "iql", "vdn": "vdn", "qmix": "qmix"},
+    "paper-geodesic": {algo: f"{algo}-geodesic" for algo in ("iql", "vdn", "qmix")}
+    | {"gdq": "geodesic"},
+}
 
 
 def _reached(runs: list[dict[str, float]], threshold: int) -> list[str]:
@@ -42,7 +54,7 @@ def table(summaries: dict[tuple[str, int], list[dict[str, float]]]) -> str:
             "reached 90 %", "t95 (s)", "reached 95 %", "peak %", "final %", "drop after peak", DECLINE_HEAD, "frames (k)",
             "unseen success %", "unseen reward", "unseen steps", "unseen coll. %"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    algo_of = {row: algo for rows in (ROW_OF, GEODESIC_ROW_OF) for algo, row in rows.items()}
+    algo_of = {row: algo for rows in ROWS_OF.values() for algo, row in rows.items()}
     for (row, n), runs in summaries.items():
         t80, reached80 = _reached(runs, 80)
         cells = [algo_of[row], str(n), str(len(runs)), t80,
@@ -59,18 +71,19 @@ def table(summaries: dict[tuple[str, int], list[dict[str, float]]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--algos", nargs="+", default=list(ROW_OF), choices=list(ROW_OF))
+    p.add_argument("--algos", nargs="+", default=["gdq", "iql", "vdn", "qmix"],
+                   choices=["gdq", "iql", "vdn", "qmix"])  # fmt: skip
     p.add_argument("--robots", nargs="+", type=int, default=[2, 4])
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--budget", type=float, default=900.0, help="training seconds per run")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--results", default="runs/ablation", help="shared with ablation.py")
     p.add_argument("--set", nargs="*", default=[], help="extra config overrides (key=value)")
-    p.add_argument("--progress", choices=["euclidean", "geodesic"], default="euclidean",
-                   help="the progress reward's distance (the ablation rows *-geodesic)")  # fmt: skip
+    p.add_argument("--protocol", choices=list(ROWS_OF), default="defaults",
+                   help="which ablation rows: today's defaults, or the paper's reading")  # fmt: skip
     p.add_argument("--report-only", action="store_true", help="no training: the table only")
     args = p.parse_args(argv)
-    rows = [(GEODESIC_ROW_OF if args.progress == "geodesic" else ROW_OF)[a] for a in args.algos]
+    rows = [ROWS_OF[args.protocol][a] for a in args.algos]
     results = Path(args.results)
     if not args.report_only:
         run_rows(rows, args.robots, args.seeds, args.budget, results, args.workers, args.set)
@@ -78,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     if not summaries:
         p.error(f"no finished runs of rows {rows} at N = {args.robots} under {results}/")
     md = table(summaries)
-    stem = "learning_speed" + ("_geodesic" if args.progress == "geodesic" else "")
+    stem = "learning_speed" + ("" if args.protocol == "defaults" else f"_{args.protocol}")
     (results / f"{stem}.md").write_text(md + "\n")
     (results / f"{stem}.json").write_text(
         json.dumps({f"{r}-n{n}": v for (r, n), v in summaries.items()}, indent=1)

@@ -24,12 +24,33 @@ def test_every_row_is_a_valid_sweep_that_flips_its_switch(tmp_path, slug):
     runs = plan_runs(ablation.row_sweep(slug, [2, 4], [0, 1, 2], 300.0, []), tmp_path)
     assert [(r.algo, r.n_robots, r.seed) for r in runs][:2] == [(algo, 2, 0), (algo, 4, 0)]
     assert len(runs) == 6 and all(r.config["time_budget_s"] == 300.0 for r in runs)
-    defaults = config_to_dict(load_config())
-    for item in overrides:
-        key, value = item.split("=")
+    effective = dict(item.split("=") for item in overrides)  # the last of a key wins
+    for key, value in effective.items():
         assert runs[0].config[key] == _parse_value(value)
+    # each row's own switches flip its base: the paper's reading, or today's defaults
+    own, start = overrides, []
+    if slug in ablation._FLIPS_OF_PAPER:
+        own, start = ablation._FLIPS_OF_PAPER[slug][2], ablation.PAPER
+    base = config_to_dict(load_config(overrides=start))
+    for item in own:
+        key, value = item.split("=")
         section, leaf = key.split(".")
-        assert defaults[section][leaf] != _parse_value(value), f"{slug} flips nothing: {item}"
+        assert base[section][leaf] != _parse_value(value), f"{slug} flips nothing: {item}"
+
+
+def test_the_paper_row_and_the_chosen_defaults():
+    """``paper`` holds the defaults until session 12; one older row is today's defaults."""
+    defaults = config_to_dict(load_config())
+    paper = config_to_dict(load_config(overrides=ablation.PAPER))
+    assert paper["env"]["progress"] == "euclidean" and paper["algo"]["branch_loss"] == "each"
+    assert paper["algo"]["estimator_num_cells"] == [64, 64]
+    assert defaults["algo"]["estimator_num_cells"] == []
+    same = [
+        slug
+        for slug, (_, algo, overrides) in ablation.ROWS.items()
+        if algo == "gdq" and config_to_dict(load_config(overrides=overrides)) == defaults
+    ]
+    assert same == ["defaults", "others-only-linear-mean-geodesic"]
 
 
 def _fake_run(folder: Path, rows: list[tuple[float, float, float, float]], unseen: dict) -> None:
@@ -112,7 +133,7 @@ def test_tables_average_over_seeds(tmp_path):
     summaries = ablation.collect(tmp_path, ["defaults", "iql"], [2, 4], marks=[300])
     assert list(summaries) == [("defaults", 4)]  # no iql runs, no N=2 runs
     md = ablation.table(summaries, [300])
-    assert "| GDQ, chosen defaults (one V_G,i per robot, w=1) | 4 | 2 | 70.0 ± 14.1 |" in md
+    assert f"| {ablation.ROWS['defaults'][0]} | 4 | 2 | 70.0 ± 14.1 |" in md
     summaries = ablation.collect(tmp_path, ["defaults"], [4], marks=[300], plateau=(0, 300))
     md = ablation.table(summaries, [300], plateau=(0, 300))
     assert "| success % at 5 min | mean success % over 0-5 min | peak % |" in md
@@ -148,17 +169,23 @@ def test_report_compares_against_a_reference_row(tmp_path):
     assert (tmp_path / "compare.png").stat().st_size > 1000  # every seed's value
 
 
-def test_learning_speed_reads_the_geodesic_rows(tmp_path, capsys):
+def test_learning_speed_reads_each_protocols_rows(tmp_path, capsys):
     rows = [(100, 1e4, 50.0, 30.0), (300, 3e4, 85.0, 10.0)]
     _fake_run(tmp_path / "iql-geodesic" / "iql-n4-s0", rows, UNSEEN)
     _fake_run(tmp_path / "iql" / "iql-n4-s0", [(300, 3e4, 40.0, 50.0)], UNSEEN)
+    _fake_run(tmp_path / "iql-mean-geodesic" / "iql-n4-s0", [(300, 3e4, 91.0, 5.0)], UNSEEN)
     argv = ["--report-only", "--algos", "iql", "--robots", "4", "--results", str(tmp_path)]
-    learning_speed.main([*argv, "--progress", "geodesic"])
-    geodesic = (tmp_path / "learning_speed_geodesic.md").read_text()
+    learning_speed.main([*argv, "--protocol", "paper-geodesic"])
+    geodesic = (tmp_path / "learning_speed_paper-geodesic.md").read_text()
     assert "| iql | 4 | 1 | 300 | 30 | 1/1 | - | 0/1 | - | 0/1 | 85.0 |" in geodesic
-    learning_speed.main(argv)
+    learning_speed.main([*argv, "--protocol", "paper"])
     assert (
         "| iql | 4 | 1 | - | - | 0/1 | - | 0/1 | - | 0/1 | 40.0 |"
+        in (tmp_path / "learning_speed_paper.md").read_text()
+    )
+    learning_speed.main(argv)  # today's defaults: IQL fitting the branches' mean, geodesic
+    assert (
+        "| iql | 4 | 1 | 300 | 30 | 1/1 | 300 | 1/1 | - | 0/1 | 91.0 |"
         in (tmp_path / "learning_speed.md").read_text()
     )
 

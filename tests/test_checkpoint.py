@@ -61,6 +61,8 @@ def test_a_run_saved_before_a_key_existed_loads_with_what_it_trained_with(tmp_pa
             "model.num_cells=[16]",
             "algo.estimator_output=joint",
             "env.lidar_encoding=range",
+            # and the other added keys at the values such runs trained with (ADDED_KEYS)
+            *(f"{s}.{k}={v}" for s, keys in ADDED_KEYS.items() for k, v in keys.items()),
         ]
     )
     env = builders.make_env(cfg, train=False)
@@ -75,5 +77,10 @@ def test_a_run_saved_before_a_key_existed_loads_with_what_it_trained_with(tmp_pa
     loaded, _ = load_policy(tmp_path)
     assert loaded.algo.estimator_output == "joint"
     assert builders.make_env(loaded, train=False).lidar_encoding == "range"
+    a = loaded.algo  # the paper's estimator and loss, which those runs trained with
+    assert (a.estimator_others_only, a.estimator_num_cells) == (False, (64, 64))
+    assert a.branch_loss == "each"
+    assert loaded.env.progress == "euclidean"
     now = load_config()
     assert (now.algo.estimator_output, now.env.lidar_encoding) == ("per_agent", "inverse")
+    assert (now.algo.estimator_others_only, now.env.progress) == (True, "geodesic")

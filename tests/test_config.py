@@ -134,23 +134,31 @@ def test_chosen_training_defaults_are_pinned():
     assert (e.eps_start, e.eps_end, e.anneal_frames) == (1.0, 0.01, 60_000)
     assert load_config(overrides=["env=coop_nav"]).exploration.eps_end == 0.05
     assert cfg.env.lidar_encoding == "inverse"
-    assert (cfg.env.progress, cfg.env.reward_sharing) == ("euclidean", 0.0)  # the paper's reward
-    assert (a.estimator_residual, a.estimator_equivariant, a.estimator_target) == (
-        False,
-        False,
-        True,
-    )
-    assert not a.estimator_others_only
-    assert a.branch_loss == "each"  # every branch fitted to y_i (Tavakoli et al.)
+    # progress paid along the shortest path round obstacles (the paper: the straight line)
+    assert (cfg.env.progress, cfg.env.reward_sharing) == ("geodesic", 0.0)
+    # V_G,i = V_i + a linear map of the others' mean V_j (the paper: an MLP over all V_j)
+    assert (a.estimator_residual, a.estimator_equivariant, a.estimator_target) == (True, True, True)
+    assert a.estimator_others_only and a.estimator_num_cells == ()
+    assert a.branch_loss == "mean"  # the branches' mean fitted to y_i (not every branch)
     small = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[8]"])
     env = builders.make_env(small)
     loss, _ = builders.make_loss(small, builders.make_qnet(small, env), env)
     assert loss.global_value_weight == 1.0 and loss.team_reward == "mean"
-    assert loss.global_value_network.module.per_agent  # one V_G,i per robot
+    mixer = loss.global_value_network.module
+    assert mixer.per_agent and mixer.others_only  # one V_G,i per robot, from the others' mean
+    assert len(mixer.net) == 1 and mixer.net[0].in_features == 1  # one linear layer
     assert loss.global_termination == "survival" and loss.next_value_from == "target"
-    assert loss.agent_target and loss.branch_loss == "each"
-    iql = load_config(overrides=["algo=iql", "algo.branch_loss=mean", "env.n_robots=2"])
+    assert loss.agent_target and loss.branch_loss == "mean"
+    iql = load_config(overrides=["algo=iql", "env.n_robots=2"])
     assert builders.make_loss(iql, builders.make_qnet(iql, env), env)[0].branch_loss == "mean"
+    # coop_nav keeps the paper's estimator: one joint V_G from an MLP over all V_j
+    coop = load_config(overrides=["env=coop_nav"]).algo
+    assert (coop.estimator_residual, coop.estimator_equivariant, coop.estimator_others_only) == (
+        False,
+        False,
+        False,
+    )
+    assert (coop.estimator_num_cells, coop.estimator_output) == ((64, 64), "joint")
     for algo, termination in (("qmix", "survival"), ("vdn", "agents")):
         mixed = load_config(overrides=[f"algo={algo}", "env.n_robots=2", "env.num_envs=2"])
         assert mixed.algo.mixer_termination == "auto"
@@ -160,10 +168,13 @@ def test_chosen_training_defaults_are_pinned():
 
 def test_estimator_switch_combinations_are_checked():
     with pytest.raises(ConfigError, match="needs algo.estimator_residual=true and") as err:
-        load_config(overrides=["algo.estimator_others_only=true", "algo.estimator_residual=true"])
+        load_config(overrides=["algo.estimator_equivariant=false"])  # others_only by default
     assert "(got True and False)" in str(err.value)
-    with pytest.raises(ConfigError, match=r"needs env.n_robots >= 2 \(got 1\)"):
-        load_config(overrides=["algo.estimator_equivariant=true", "env.n_robots=1"])
+    with pytest.raises(ConfigError, match=r"needs env.n_robots >= 2 \(got 1\)") as err:
+        load_config(overrides=["env.n_robots=1"])  # the defaults read the others' mean
+    assert "algo.estimator_equivariant=false algo.estimator_others_only=false" in str(err.value)
+    one = ["env.n_robots=1", "algo.estimator_equivariant=false", "algo.estimator_others_only=false"]
+    assert load_config(overrides=one).env.n_robots == 1  # the fix the message names works
     # the baselines build no estimator: its switches do not stop them
     iql = load_config(overrides=["algo=iql", "algo.estimator_equivariant=true", "env.n_robots=1"])
     assert iql.algo.name == "iql" and iql.env.n_robots == 1
@@ -202,8 +213,9 @@ def test_estimator_widths_reach_the_mixer():
         net = loss.global_value_network.module.net
         return [layer.out_features for layer in net if isinstance(layer, torch.nn.Linear)]
 
-    assert widths("[64, 64]") == [64, 64, 2] and load_config().algo.estimator_num_cells == (64, 64)
-    assert widths("[8]") == [8, 2]
-    assert widths("[]") == [2]  # one linear layer
+    # the defaults' estimator is shared by the robots: one output, V_G,i for each robot in turn
+    assert widths("[64, 64]") == [64, 64, 1] and load_config().algo.estimator_num_cells == ()
+    assert widths("[8]") == [8, 1]
+    assert widths("[]") == [1]  # one linear layer
     with pytest.raises(ConfigError, match=r"algo.estimator_num_cells=\(8, 0\) is not allowed"):
         load_config(overrides=["algo.estimator_num_cells=[8, 0]"])

@@ -83,14 +83,16 @@ def test_bad_progress_and_spacing_are_named():
         GeodesicField(Map.from_dict(EMPTY), spacing=0.01)
 
 
-def test_config_key_reaches_train_and_eval_envs():
+def test_config_key_reaches_the_training_env_and_evaluation_pays_the_paper_reward():
     from torchrl_gdq.train import builders
     from torchrl_gdq.train.config import ConfigError, load_config
 
-    cfg = load_config(overrides=["env.progress=geodesic", "env.n_robots=2", "env.num_envs=2"])
+    cfg = load_config(overrides=["env.n_robots=2", "env.num_envs=2"])  # geodesic by default
     assert builders.make_env(cfg).progress == "geodesic"
-    assert builders.make_env(cfg, train=False).progress == "geodesic"
-    assert builders.make_env(load_config(overrides=["env.n_robots=2"])).progress == "euclidean"
+    # evaluated returns stay comparable with the paper's: the straight line
+    assert builders.make_env(cfg, train=False).progress == "euclidean"
+    paper = load_config(overrides=["env.progress=euclidean", "env.n_robots=2"])
+    assert builders.make_env(paper).progress == "euclidean"
     with pytest.raises(ConfigError, match="env.progress='straight' is not allowed"):
         load_config(overrides=["env.progress=straight"])
 

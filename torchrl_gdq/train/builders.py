@@ -60,6 +60,9 @@ def make_env(
     """The training env (``cfg.env.map``, seeded by ``cfg.seed``) or the evaluation env
     (``cfg.eval.map``, seeded by ``cfg.eval.seed`` so every algorithm sees the same goals).
 
+    The evaluation env pays the paper's reward (progress in a straight line) whatever
+    ``env.progress`` trained with, so that evaluated returns compare with the paper's.
+
     Args:
         cfg: the run's config (``env.name`` picks navigation or coop_nav).
         train: the training env (``env.num_envs`` rooms) or the evaluation env
@@ -74,6 +77,8 @@ def make_env(
         (torch.Size([2]), 'train')
         >>> make_env(cfg, train=False).map.name
         'test'
+        >>> make_env(cfg).progress, make_env(cfg, train=False).progress
+        ('geodesic', 'euclidean')
     """
     e = cfg.env
     if num_envs is None:
@@ -95,7 +100,7 @@ def make_env(
             lidar_noise=e.lidar_noise,
             lidar_encoding=e.lidar_encoding,
             flat_actions=e.flat_actions,
-            progress=e.progress,
+            progress=e.progress if train else "euclidean",
             reward_sharing=e.reward_sharing,
             seed=seed,
             device=cfg.device,

@@ -60,8 +60,9 @@ class EnvConfig:
     lidar_encoding: Literal["range", "inverse", "log"] = "inverse"
     # navigation: one head of 25 joint actions instead of two branches of 5
     flat_actions: bool = False
-    # navigation: the progress reward's distance to the goal, straight (the paper) or around obstacles
-    progress: Literal["euclidean", "geodesic"] = "euclidean"
+    # navigation: the progress reward's distance to the goal, straight (the paper) or around
+    # obstacles (reached the learning-speed goals where the straight line did not, stability notes)
+    progress: Literal["euclidean", "geodesic"] = "geodesic"
     # navigation: each robot paid (1 - s) * its own reward + s * the room's mean (0: the paper)
     reward_sharing: float = 0.0
     backend: Literal["vmas", "pettingzoo"] = "vmas"  # coop_nav only
@@ -88,9 +89,9 @@ class AlgoConfig:
     n_step: int = 10  # 3 learned slower (docs/gdq-stability.md)
     loss_function: Literal["l2", "smooth_l1"] = "smooth_l1"
     agent_target: bool = True  # per-robot target network with double-Q selection
-    # GDQ and IQL: fit every branch's Q_i^d(s, a_d) to y_i (each), or their mean (VDN and QMIX's
-    # utility, which they always mix)
-    branch_loss: Literal["each", "mean"] = "each"
+    # GDQ and IQL: fit the mean of the branches' Q_i^d(s, a_d) to y_i (VDN and QMIX's utility,
+    # which they always mix; +3.4 points for IQL at N=4), or every branch (Tavakoli et al.)
+    branch_loss: Literal["each", "mean"] = "mean"
     target_update: Literal["soft", "hard"] = "soft"
     tau: float = 0.005  # soft update rate
     hard_update_interval: int = 500  # optimisation steps between hard updates
@@ -99,14 +100,17 @@ class AlgoConfig:
     # the estimator's output: one V_G,i per robot learned from its own return (the paper's bold r;
     # learned fastest on navigation, docs/gdq-stability.md), or one joint V_G of the team reward
     estimator_output: Literal["joint", "per_agent"] = "per_agent"
+    # The estimator's form. The defaults, V_G,i = V_i + a linear map of the others' mean V_j, learned
+    # best on navigation (docs/gdq-stability.md sections 12-17); the paper's, an MLP over all V_j:
+    # residual, equivariant and others_only false, num_cells [64, 64] (coop_nav's defaults).
     # V_G = V_i (or their mean) + the estimator's MLP, whose output layer starts at zero
-    estimator_residual: bool = False
+    estimator_residual: bool = True
     # one MLP shared by the robots over (V_i, mean of the others' V_j) instead of one over all V_j
-    estimator_equivariant: bool = False
+    estimator_equivariant: bool = True
     # with both above: V_G,i = V_i + the MLP of the others' mean, the own value's weight fixed at 1
-    estimator_others_only: bool = False
-    # the estimator MLP's hidden widths (the paper: two of 64; [] is one linear layer)
-    estimator_num_cells: tuple[int, ...] = (64, 64)
+    estimator_others_only: bool = True
+    # the estimator MLP's hidden widths ([] is one linear layer; the paper: two of 64)
+    estimator_num_cells: tuple[int, ...] = ()
     estimator_target: bool = True  # V_G' from the estimator's target copy (the paper), or online
     team_reward: Literal["mean", "sum"] = "mean"
     global_termination: Literal["survival", "all", "none"] = "survival"
@@ -251,6 +255,10 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
         "algo.loss_function": "l2",
         "algo.n_step": 3,  # 25-step episodes; the navigation default (10) is tuned for 500-step epochs
         "algo.estimator_output": "joint",  # the shared reward of the task: one team value
+        "algo.estimator_residual": False,  # the paper's estimator: an MLP over all V_j
+        "algo.estimator_equivariant": False,
+        "algo.estimator_others_only": False,
+        "algo.estimator_num_cells": [64, 64],
         "env.num_envs": 32,
         "frames_per_batch": 256,  # 8 steps of the 32 envs
         "optim.updates_per_batch": 8,  # 1 update per 32 env steps, ~8 replays per transition
@@ -368,7 +376,8 @@ def _check_estimator(cfg: TrainConfig) -> None:
     if a.estimator_equivariant and cfg.env.n_robots < 2:
         raise ConfigError(
             f"algo.estimator_equivariant=true needs env.n_robots >= 2 (got {cfg.env.n_robots}): "
-            "it reads the other robots' mean value"
+            "it reads the other robots' mean value (one robot: algo.estimator_equivariant=false "
+            "algo.estimator_others_only=false)"
         )
 
 
