@@ -33,6 +33,7 @@ import json
 import math
 import statistics
 import sys
+import textwrap
 from pathlib import Path
 
 # slug -> (label, algo, overrides of the chosen defaults)
@@ -477,12 +478,12 @@ def plot(results: Path, slugs: list[str], robots: list[int], path: Path) -> None
                 ys = [np.interp(grid, [r[x] for r in c], [r["train/success"] for r in c])
                       for c in curves]  # fmt: skip
                 ax.plot(grid / scale, np.mean(ys, axis=0), color=f"C{slugs.index(slug) % 10}",
-                        label=f"{ROWS[slug][0]} ({len(curves)} seeds)")  # fmt: skip
+                        label=textwrap.fill(f"{ROWS[slug][0]} ({len(curves)} seeds)", 55))  # fmt: skip
         for ax, xlabel in ((axes[0][col], "training time (min)"), (axes[1][col], "env steps (k)")):
             ax.set(title=f"N = {n}", xlabel=xlabel, ylabel="success % (last 100 epochs)")
             ax.grid(alpha=0.3)
-    for ax in axes[0]:  # one colour per row in every panel
-        ax.legend(fontsize=7)
+    for ax in axes[0]:  # one colour per row in every panel; the curves rise early, above it
+        ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
