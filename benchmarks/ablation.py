@@ -36,6 +36,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+from torchrl_gdq.train.config import PAPER_ESTIMATOR
+
 # slug -> (label, algo, overrides of the chosen defaults)
 JOINT = "algo.estimator_output=joint"
 GEODESIC = "env.progress=geodesic"  # the progress reward measured around the obstacles
@@ -52,10 +54,7 @@ BRANCH_MEAN = "algo.branch_loss=mean"  # fit mean_d Q_i^d(s, a_d), not every bra
 PAPER = [
     "env.progress=euclidean",
     "algo.branch_loss=each",
-    "algo.estimator_residual=false",
-    "algo.estimator_equivariant=false",
-    "algo.estimator_others_only=false",
-    "algo.estimator_num_cells=[64,64]",
+    *(f"{key}={json.dumps(value)}" for key, value in PAPER_ESTIMATOR.items()),
 ]
 REACH = (80, 90, 95)  # success thresholds whose first passage is timed (the goals)
 DECLINE_WINDOW_S = 180.0  # the span of the success means whose best and last are compared

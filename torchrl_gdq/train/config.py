@@ -243,6 +243,14 @@ class TrainConfig:
 # The paper's tanh stays here; its VMAS values do not learn in this budget (the hidden units
 # saturate to carry the -100 offset, V's spread over states fell to 0.05), so the coop_nav
 # protocols and examples/coop_nav.py train with relu (docs/benchmarks.md).
+# The paper's joint state-value estimator, an MLP of two 64-unit layers over all V_j (navigation
+# trains a linear map of the others' mean instead, docs/gdq-stability.md section 17).
+PAPER_ESTIMATOR: dict[str, Any] = {
+    "algo.estimator_residual": False,
+    "algo.estimator_equivariant": False,
+    "algo.estimator_others_only": False,
+    "algo.estimator_num_cells": [64, 64],
+}
 ENV_PRESETS: dict[str, dict[str, Any]] = {
     "navigation": {},
     "coop_nav": {
@@ -255,10 +263,7 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
         "algo.loss_function": "l2",
         "algo.n_step": 3,  # 25-step episodes; the navigation default (10) is tuned for 500-step epochs
         "algo.estimator_output": "joint",  # the shared reward of the task: one team value
-        "algo.estimator_residual": False,  # the paper's estimator: an MLP over all V_j
-        "algo.estimator_equivariant": False,
-        "algo.estimator_others_only": False,
-        "algo.estimator_num_cells": [64, 64],
+        **PAPER_ESTIMATOR,
         "env.num_envs": 32,
         "frames_per_batch": 256,  # 8 steps of the 32 envs
         "optim.updates_per_batch": 8,  # 1 update per 32 env steps, ~8 replays per transition
