@@ -7,7 +7,12 @@ import csv
 import importlib.util
 import json
 import math
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -385,6 +390,47 @@ def test_tiny_local_sweep_end_to_end(tmp_path):
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None,
                     reason="ray is not installed (optional: pip install ray)")  # fmt: skip
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie that nobody reaped counts as gone)."""
+    try:
+        os.kill(pid, 0)
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except ProcessLookupError:
+        return False
+    except OSError:  # it went meanwhile, or there is no /proc to tell a zombie by
+        return not Path("/proc").is_dir()
+    return state != "Z"
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL")
+def test_workers_of_a_killed_sweep_stop(tmp_path):
+    """A sweep's worker process exits soon after its sweep is killed; it does not train on."""
+    script = tmp_path / "pool.py"
+    script.write_text(
+        "import multiprocessing, os, time\n"
+        "from concurrent.futures import ProcessPoolExecutor\n"
+        "from torchrl_gdq.bench.sweep import _init_worker\n"
+        "if __name__ == '__main__':\n"
+        "    ctx = multiprocessing.get_context('spawn')\n"
+        "    pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker)\n"
+        "    print(pool.submit(os.getpid).result(), flush=True)\n"
+        "    pool.submit(time.sleep, 120)  # a long run\n"
+        "    time.sleep(120)\n"
+    )
+    sweep = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        worker = int(sweep.stdout.readline())
+        assert _alive(worker)
+        sweep.send_signal(signal.SIGKILL)
+        sweep.wait(10)
+        deadline = time.monotonic() + 15
+        while _alive(worker) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not _alive(worker), "the worker outlived its sweep"
+    finally:
+        sweep.kill()
+
+
 def test_ray_local_cluster(tmp_path):
     summary = run_sweep(_tiny_sweep(algos=("gdq",), seeds=(0, 1)), tmp_path, workers=2,
                         ray_address="local", progress=False)  # fmt: skip

@@ -48,6 +48,7 @@ import platform
 import shutil
 import socket
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable, Sequence
@@ -555,8 +556,25 @@ def _execute(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
     return {"name": spec.name, "status": status, "resumed_from": resumed_from}
 
 
+def _exit_with_parent(poll_s: float = 1.0) -> None:
+    """End this process within ``poll_s`` of its parent's death (``kill``, out of memory).
+
+    Otherwise a worker of a killed sweep trains on to the end of its run, on a core that the
+    next sweep counts as free, into a run folder that the next sweep takes over.
+    """
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _init_worker() -> None:
-    """Each worker process: one torch thread, wandb offline."""
+    """Each worker process: one torch thread, wandb offline, gone with the sweep."""
+    _exit_with_parent()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("MKL_NUM_THREADS", "1")
     os.environ.setdefault("WANDB_MODE", "offline")
@@ -758,10 +776,11 @@ def _run_local(pending: list[RunSpec], workers: int, bar, summary, on_result) ->
                         _done(summary, bar, on_result, spec, out)
                 if broken and not in_flight:
                     break  # a fresh pool for what is left
-        except BaseException:
-            for fut in in_flight:
-                fut.cancel()
+        except BaseException:  # Ctrl-C, SweepError: cancelling a future does not stop its run
+            running = list((pool._processes or {}).values())
             pool.shutdown(wait=False, cancel_futures=True)
+            for proc in running:
+                proc.terminate()
             raise
         pool.shutdown(wait=True)
 
