@@ -18,6 +18,7 @@ bootstrap CIs over the seeds (``compare.md``, and ``compare.png`` with every see
     python benchmarks/ablation.py --rows defaults iql-mean-geodesic --budget 300 --marks 300
     python benchmarks/ablation.py --list            # the rows and their overrides
     python benchmarks/ablation.py --report-only     # tables and plot from finished runs
+    python benchmarks/ablation.py --report-only --seeds 0 1 2 3 4   # of these seeds only
     python benchmarks/ablation.py --report-only --rows geodesic --compare iql-geodesic \
         vdn-geodesic --plateau 300 900             # GDQ against IQL and VDN, 5-15 min means
 
@@ -330,17 +331,25 @@ def summarise_run(run_dir: Path, marks: list[float], frame_marks=(),
     return out
 
 
+def finished_runs(results: Path, slug: str, n: int, seeds: list[int] | None = None) -> list[Path]:
+    """The finished run folders of row ``slug`` at ``n`` robots (of ``seeds`` only, if given)."""
+    runs = sorted(r.parent for r in (results / slug).glob(f"*-n{n}-s*/result.json"))
+    if seeds is None:
+        return runs
+    return [r for r in runs if int(r.name.rpartition("-s")[2]) in seeds]
+
+
 def collect(results: Path, slugs: list[str], robots: list[int], marks: list[float],
-            frame_marks=(), plateau: tuple[float, float] | None = None):  # fmt: skip
-    """``{(row, N): [summary per finished seed]}`` from the run folders under ``results``."""
+            frame_marks=(), plateau: tuple[float, float] | None = None,
+            seeds: list[int] | None = None):  # fmt: skip
+    """``{(row, N): [summary per finished seed]}`` from the run folders under ``results``
+    (every seed's, or those of ``seeds``)."""
     summaries: dict[tuple[str, int], list[dict[str, float]]] = {}
     for slug in slugs:
         for n in robots:
-            runs = sorted((results / slug).glob(f"*-n{n}-s*/result.json"))
+            runs = finished_runs(results, slug, n, seeds)
             if runs:
-                summaries[(slug, n)] = [
-                    summarise_run(r.parent, marks, frame_marks, plateau) for r in runs
-                ]
+                summaries[(slug, n)] = [summarise_run(r, marks, frame_marks, plateau) for r in runs]
     return summaries
 
 
@@ -455,7 +464,8 @@ def plot_seeds(summaries: dict[tuple[str, int], list[dict[str, float]]], metric:
     plt.close(fig)
 
 
-def plot(results: Path, slugs: list[str], robots: list[int], path: Path) -> None:
+def plot(results: Path, slugs: list[str], robots: list[int], path: Path,
+         seeds: list[int] | None = None) -> None:  # fmt: skip
     """Training success (mean over seeds) against training time (top) and env steps (bottom),
     one column per robot count."""
     import matplotlib
@@ -467,9 +477,7 @@ def plot(results: Path, slugs: list[str], robots: list[int], path: Path) -> None
     fig, axes = plt.subplots(2, len(robots), figsize=(5.5 * len(robots), 7.5), squeeze=False)
     for col, n in enumerate(robots):
         for slug in slugs:
-            curves = [
-                _curve(r.parent) for r in sorted((results / slug).glob(f"*-n{n}-s*/result.json"))
-            ]
+            curves = [_curve(r) for r in finished_runs(results, slug, n, seeds)]
             if not curves:
                 continue
             for ax, x, scale in ((axes[0][col], "time_s", 60), (axes[1][col], "frames", 1e3)):
@@ -492,7 +500,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--rows", nargs="+", default=list(ROWS), metavar="ROW")
     p.add_argument("--robots", nargs="+", type=int, default=[2, 4])
-    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--seeds", nargs="+", type=int, default=None,
+                   help="seeds to train (default 0 1 2) and to report (default: every finished "
+                   "one)")  # fmt: skip
     p.add_argument("--budget", type=float, default=900.0, help="training seconds per run")
     p.add_argument("--marks", nargs="+", type=float, default=[300.0, 900.0], help="seconds")
     p.add_argument("--frame-marks", nargs="*", type=float, default=[], help="env steps")
@@ -516,10 +526,13 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     results = Path(args.results)
     if not args.report_only:
-        run_rows(args.rows, args.robots, args.seeds, args.budget, results, args.workers, args.set)
+        seeds = args.seeds if args.seeds is not None else [0, 1, 2]
+        run_rows(args.rows, args.robots, seeds, args.budget, results, args.workers, args.set)
     plateau = tuple(args.plateau) if args.plateau else None
     shown = list(dict.fromkeys([*args.rows, *args.compare]))  # the references in the table too
-    summaries = collect(results, shown, args.robots, args.marks, args.frame_marks, plateau)
+    summaries = collect(
+        results, shown, args.robots, args.marks, args.frame_marks, plateau, args.seeds
+    )
     if not summaries:
         p.error(f"no finished runs of rows {shown} at N = {args.robots} under {results}/")
     md = table(summaries, args.marks, args.frame_marks, plateau)
@@ -527,7 +540,7 @@ def main(argv: list[str] | None = None) -> int:
     (results / "summary.json").write_text(
         json.dumps({f"{s}-n{n}": v for (s, n), v in summaries.items()}, indent=1)
     )
-    plot(results, shown, args.robots, results / "ablation.png")
+    plot(results, shown, args.robots, results / "ablation.png", args.seeds)
     print(md)
     if args.compare:
         if plateau:

@@ -134,6 +134,10 @@ def test_tables_average_over_seeds(tmp_path):
     assert list(summaries) == [("defaults", 4)]  # no iql runs, no N=2 runs
     md = ablation.table(summaries, [300])
     assert f"| {ablation.ROWS['defaults'][0]} | 4 | 2 | 70.0 ± 14.1 |" in md
+    (only_seed_1,) = ablation.collect(tmp_path, ["defaults"], [4], marks=[300], seeds=[1, 7])[
+        ("defaults", 4)
+    ]
+    assert only_seed_1["success@300s"] == 80.0
     summaries = ablation.collect(tmp_path, ["defaults"], [4], marks=[300], plateau=(0, 300))
     md = ablation.table(summaries, [300], plateau=(0, 300))
     assert "| success % at 5 min | mean success % over 0-5 min | peak % |" in md
