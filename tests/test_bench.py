@@ -388,8 +388,6 @@ def test_tiny_local_sweep_end_to_end(tmp_path):
         assert "| GDQ | 2 |" in files["report.md"].read_text()
 
 
-@pytest.mark.skipif(importlib.util.find_spec("ray") is None,
-                    reason="ray is not installed (optional: pip install ray)")  # fmt: skip
 def _alive(pid: int) -> bool:
     """Whether ``pid`` runs (a zombie that nobody reaped counts as gone)."""
     try:
@@ -431,6 +429,8 @@ def test_workers_of_a_killed_sweep_stop(tmp_path):
         sweep.kill()
 
 
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None,
+                    reason="ray is not installed (optional: pip install ray)")  # fmt: skip
 def test_ray_local_cluster(tmp_path):
     summary = run_sweep(_tiny_sweep(algos=("gdq",), seeds=(0, 1)), tmp_path, workers=2,
                         ray_address="local", progress=False)  # fmt: skip
