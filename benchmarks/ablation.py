@@ -32,6 +32,7 @@ import argparse
 import csv
 import json
 import math
+import re
 import statistics
 import sys
 import textwrap
@@ -336,7 +337,7 @@ def finished_runs(results: Path, slug: str, n: int, seeds: list[int] | None = No
     runs = sorted(r.parent for r in (results / slug).glob(f"*-n{n}-s*/result.json"))
     if seeds is None:
         return runs
-    return [r for r in runs if int(r.name.rpartition("-s")[2]) in seeds]
+    return [r for r in runs if int(re.search(rf"-n{n}-s(\d+)", r.name)[1]) in seeds]
 
 
 def collect(results: Path, slugs: list[str], robots: list[int], marks: list[float],

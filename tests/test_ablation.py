@@ -146,6 +146,8 @@ def test_tables_average_over_seeds(tmp_path):
     assert "| gdq | 4 | 2 | 300 | 30 | 1/2 | - | 0/2 | - | 0/2 | 70.0 ± 14.1 |" in speed
     ablation.plot(tmp_path, ["defaults"], [4], tmp_path / "a.png")
     assert (tmp_path / "a.png").stat().st_size > 1000
+    _fake_run(tmp_path / "defaults" / "gdq-n4-s1-corridor", rows, UNSEEN)  # another map's run
+    assert len(ablation.finished_runs(tmp_path, "defaults", 4, seeds=[1])) == 2
 
 
 def test_unknown_row_is_refused(capsys):
