@@ -354,10 +354,17 @@ def collect(results: Path, slugs: list[str], robots: list[int], marks: list[floa
     return summaries
 
 
-def run_rows(slugs: list[str], robots: list[int], seeds: list[int], budget: float,
+TRAIN_SEEDS = [0, 1, 2]  # trained when --seeds is not given (a report then reads every seed)
+SEEDS_HELP = "seeds to train (default 0 1 2) and to report (default: every finished one)"
+
+
+def run_rows(slugs: list[str], robots: list[int], seeds: list[int] | None, budget: float,
              results: Path, workers: int, extra: list[str]) -> None:  # fmt: skip
-    """Train (or resume, or skip) every run of ``slugs`` into ``results/<row>/``."""
+    """Train (or resume, or skip) every run of ``slugs`` into ``results/<row>/`` (the seeds
+    ``TRAIN_SEEDS`` when ``seeds`` is None)."""
     from torchrl_gdq.bench.sweep import run_sweep
+
+    seeds = TRAIN_SEEDS if seeds is None else seeds
 
     n_runs = len(slugs) * len(robots) * len(seeds)
     hours = n_runs * (budget + 40) / max(workers, 1) / 3600
@@ -501,9 +508,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--rows", nargs="+", default=list(ROWS), metavar="ROW")
     p.add_argument("--robots", nargs="+", type=int, default=[2, 4])
-    p.add_argument("--seeds", nargs="+", type=int, default=None,
-                   help="seeds to train (default 0 1 2) and to report (default: every finished "
-                   "one)")  # fmt: skip
+    p.add_argument("--seeds", nargs="+", type=int, default=None, help=SEEDS_HELP)
     p.add_argument("--budget", type=float, default=900.0, help="training seconds per run")
     p.add_argument("--marks", nargs="+", type=float, default=[300.0, 900.0], help="seconds")
     p.add_argument("--frame-marks", nargs="*", type=float, default=[], help="env steps")
@@ -527,8 +532,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     results = Path(args.results)
     if not args.report_only:
-        seeds = args.seeds if args.seeds is not None else [0, 1, 2]
-        run_rows(args.rows, args.robots, seeds, args.budget, results, args.workers, args.set)
+        run_rows(args.rows, args.robots, args.seeds, args.budget, results, args.workers, args.set)
     plateau = tuple(args.plateau) if args.plateau else None
     shown = list(dict.fromkeys([*args.rows, *args.compare]))  # the references in the table too
     summaries = collect(

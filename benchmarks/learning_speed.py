@@ -26,7 +26,7 @@ import math
 import sys
 from pathlib import Path
 
-from ablation import DECLINE_HEAD, collect, pm, run_rows
+from ablation import DECLINE_HEAD, SEEDS_HELP, collect, pm, run_rows
 
 # protocol -> algorithm -> its ablation row
 ROWS_OF = {
@@ -74,9 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--algos", nargs="+", default=["gdq", "iql", "vdn", "qmix"],
                    choices=["gdq", "iql", "vdn", "qmix"])  # fmt: skip
     p.add_argument("--robots", nargs="+", type=int, default=[2, 4])
-    p.add_argument("--seeds", nargs="+", type=int, default=None,
-                   help="seeds to train (default 0 1 2) and to report (default: every finished "
-                   "one)")  # fmt: skip
+    p.add_argument("--seeds", nargs="+", type=int, default=None, help=SEEDS_HELP)
     p.add_argument("--budget", type=float, default=900.0, help="training seconds per run")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--results", default="runs/ablation", help="shared with ablation.py")
@@ -88,8 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = [ROWS_OF[args.protocol][a] for a in args.algos]
     results = Path(args.results)
     if not args.report_only:
-        seeds = args.seeds if args.seeds is not None else [0, 1, 2]
-        run_rows(rows, args.robots, seeds, args.budget, results, args.workers, args.set)
+        run_rows(rows, args.robots, args.seeds, args.budget, results, args.workers, args.set)
     summaries = collect(results, rows, args.robots, marks=[args.budget], seeds=args.seeds)
     if not summaries:
         p.error(f"no finished runs of rows {rows} at N = {args.robots} under {results}/")

@@ -427,6 +427,7 @@ def test_workers_of_a_killed_sweep_stop(tmp_path):
         assert not _alive(worker), "the worker outlived its sweep"
     finally:
         sweep.kill()
+        sweep.stdout.close()
 
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None,

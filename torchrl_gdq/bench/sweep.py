@@ -777,7 +777,7 @@ def _run_local(pending: list[RunSpec], workers: int, bar, summary, on_result) ->
                 if broken and not in_flight:
                     break  # a fresh pool for what is left
         except BaseException:  # Ctrl-C, SweepError: cancelling a future does not stop its run
-            running = list((pool._processes or {}).values())
+            running = list((getattr(pool, "_processes", None) or {}).values())  # private
             pool.shutdown(wait=False, cancel_futures=True)
             for proc in running:
                 proc.terminate()

@@ -231,6 +231,14 @@ class TrainConfig:
         _check_ranges(self)
 
 
+# The paper's joint state-value estimator, an MLP of two 64-unit layers over all V_j (navigation
+# trains a linear map of the others' mean instead, docs/gdq-stability.md section 17).
+PAPER_ESTIMATOR: dict[str, Any] = {
+    "algo.estimator_residual": False,
+    "algo.estimator_equivariant": False,
+    "algo.estimator_others_only": False,
+    "algo.estimator_num_cells": [64, 64],
+}
 # The defaults of each task, where they differ from the dataclasses' (navigation) ones: applied
 # before a config file and the overrides, which win. coop_nav: the paper's section III-C (3
 # agents; every network 2 hidden layers of 64 tanh units; Adam's default learning rate), then
@@ -243,14 +251,6 @@ class TrainConfig:
 # The paper's tanh stays here; its VMAS values do not learn in this budget (the hidden units
 # saturate to carry the -100 offset, V's spread over states fell to 0.05), so the coop_nav
 # protocols and examples/coop_nav.py train with relu (docs/benchmarks.md).
-# The paper's joint state-value estimator, an MLP of two 64-unit layers over all V_j (navigation
-# trains a linear map of the others' mean instead, docs/gdq-stability.md section 17).
-PAPER_ESTIMATOR: dict[str, Any] = {
-    "algo.estimator_residual": False,
-    "algo.estimator_equivariant": False,
-    "algo.estimator_others_only": False,
-    "algo.estimator_num_cells": [64, 64],
-}
 ENV_PRESETS: dict[str, dict[str, Any]] = {
     "navigation": {},
     "coop_nav": {
