@@ -332,25 +332,33 @@ def summarise_run(run_dir: Path, marks: list[float], frame_marks=(),
     return out
 
 
+def run_seed(run_dir: Path) -> int:
+    """The seed in a run folder's name, ``<algo>-n<N>-s<seed>[-<map>]``."""
+    return int(re.search(r"-n\d+-s(\d+)", run_dir.name)[1])
+
+
 def finished_runs(results: Path, slug: str, n: int, seeds: list[int] | None = None) -> list[Path]:
     """The finished run folders of row ``slug`` at ``n`` robots (of ``seeds`` only, if given)."""
     runs = sorted(r.parent for r in (results / slug).glob(f"*-n{n}-s*/result.json"))
     if seeds is None:
         return runs
-    return [r for r in runs if int(re.search(rf"-n{n}-s(\d+)", r.name)[1]) in seeds]
+    return [r for r in runs if run_seed(r) in seeds]
 
 
 def collect(results: Path, slugs: list[str], robots: list[int], marks: list[float],
             frame_marks=(), plateau: tuple[float, float] | None = None,
             seeds: list[int] | None = None):  # fmt: skip
     """``{(row, N): [summary per finished seed]}`` from the run folders under ``results``
-    (every seed's, or those of ``seeds``)."""
+    (every seed's, or those of ``seeds``); each summary holds its ``"seed"``."""
     summaries: dict[tuple[str, int], list[dict[str, float]]] = {}
     for slug in slugs:
         for n in robots:
             runs = finished_runs(results, slug, n, seeds)
             if runs:
-                summaries[(slug, n)] = [summarise_run(r, marks, frame_marks, plateau) for r in runs]
+                summaries[(slug, n)] = [
+                    {**summarise_run(r, marks, frame_marks, plateau), "seed": run_seed(r)}
+                    for r in runs
+                ]
     return summaries
 
 
@@ -418,11 +426,13 @@ def compare(summaries: dict[tuple[str, int], list[dict[str, float]]], references
     key): both means over seeds, their difference with its 95 % bootstrap CI, and the
     probability that a seed of the row beats a seed of the reference (rliable's probability
     of improvement) with its CI; the seeds of each row are resampled independently. The CIs
-    need 2 seeds on each side."""
+    need 2 seeds on each side. Last, over the seeds that both rows ran (their summaries'
+    ``"seed"``), the paired difference, its CI from resampling the pairs, and the pairs'
+    count: tighter when each pair ran side by side, as the machine's drift then cancels."""
     from torchrl_gdq.bench import stats
 
     head = ["row", "reference", "N", "seeds", "row %", "reference %", "difference [95 % CI]",
-            "P(row > reference) [95 % CI]"]  # fmt: skip
+            "P(row > reference) [95 % CI]", "paired difference [95 % CI] (pairs)"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for ref in references:
         for (slug, n), runs in summaries.items():
@@ -439,9 +449,22 @@ def compare(summaries: dict[tuple[str, int], list[dict[str, float]]], references
                 p, p_lo, p_hi = stats.probability_of_improvement(x, y)
                 poi = f"{p:.2f} [{p_lo:.2f}, {p_hi:.2f}]"
             cells = [ROWS[slug][0], ROWS[ref][0], str(n), f"{len(x)} / {len(y)}", pm(x), pm(y),
-                     diff, poi]  # fmt: skip
+                     diff, poi, _paired(runs, summaries[(ref, n)], metric)]  # fmt: skip
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _paired(runs: list[dict[str, float]], refs: list[dict[str, float]], metric: str) -> str:
+    """``"+d [lo, hi] (pairs)"`` of ``metric`` over the seeds both lists hold; ``-`` below 2."""
+    from torchrl_gdq.bench import stats
+
+    ref_by_seed = {r["seed"]: r[metric] for r in refs if "seed" in r and math.isfinite(r[metric])}
+    pairs = [(r[metric], ref_by_seed[r["seed"]]) for r in runs
+             if r.get("seed") in ref_by_seed and math.isfinite(r[metric])]  # fmt: skip
+    if len(pairs) < 2:
+        return "-"
+    d, lo, hi = stats.paired_difference(*zip(*pairs, strict=True))
+    return f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}] ({len(pairs)})"
 
 
 def plot_seeds(summaries: dict[tuple[str, int], list[dict[str, float]]], metric: str,

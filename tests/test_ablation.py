@@ -123,7 +123,24 @@ def test_compare_gives_the_difference_and_its_bootstrap_ci():
     point, lo, hi = map(float, re.fullmatch(r"(\S+) \[(\S+), (\S+)\]", cells[6]).groups())
     assert point == 11.0 and 8.0 <= lo < point < hi <= 14.0  # bounded by the extreme seeds
     assert cells[7] == "1.00 [1.00, 1.00]"  # every GDQ seed beats every IQL seed
-    assert lines[-1].split("|")[-3:-1] == [" - ", " - "]  # one VDN seed: no interval
+    assert lines[-1].split("|")[-4:-1] == [" - "] * 3  # one VDN seed: no interval
+    assert cells[8] == "-"  # summaries without seeds: no pairs
+
+
+def test_compare_pairs_the_seeds_both_rows_ran():
+    # seed 3 of GDQ and seed 5 of IQL have no partner; the pairs differ by 1 or 2 points,
+    # while the seeds' spread (20 points) hides that from the independent bootstrap
+    gdq = [{"seed": s, "plateau": v} for s, v in ((0, 80.0), (1, 90.0), (2, 70.0), (3, 75.0))]
+    iql = [{"seed": s, "plateau": v} for s, v in ((0, 79.0), (1, 88.0), (2, 69.0), (5, 82.0))]
+    md = ablation.compare({("defaults", 4): gdq, ("iql", 4): iql}, ["iql"], "plateau")
+    cells = [c.strip() for c in md.splitlines()[2].strip("|").split("|")]
+    assert cells[3] == "4 / 4"
+    _, lo, hi = map(float, re.fullmatch(r"(\S+) \[(\S+), (\S+)\]", cells[6]).groups())
+    assert lo < 0.0 < hi  # independent resampling: no sign
+    paired = re.fullmatch(r"(\S+) \[(\S+), (\S+)\] \((\d+)\)", cells[8]).groups()
+    d, lo, hi, pairs = (*map(float, paired[:3]), int(paired[3]))
+    assert (pairs, d) == (3, 1.3)  # differences 1, 2 and 1, printed to 0.1
+    assert 1.0 <= lo < d < hi <= 2.0  # resampled means of the pairs stay within them
 
 
 def test_tables_average_over_seeds(tmp_path):

@@ -142,6 +142,19 @@ def test_mean_difference_by_hand():
     assert stats.mean_difference([1.0, 1.0], [1.0, 1.0], reps=50) == (0.0, 0.0, 0.0)
 
 
+@needs_rliable
+def test_paired_difference_resamples_the_pairs():
+    from torchrl_gdq.bench import stats
+
+    x, y = [80.0, 90.0, 70.0, 85.0], [79.0, 88.0, 69.0, 84.0]  # differences 1, 2, 1, 1
+    d, lo, hi = stats.paired_difference(x, y, reps=300)
+    assert d == pytest.approx(1.25)
+    assert 1.0 <= lo < d < hi <= 2.0  # within the pairs' differences
+    assert stats.mean_difference(x, y, reps=300)[1] < 0.0  # the seeds' spread hides it there
+    with pytest.raises(ValueError, match=r"one shape, got \(4, 1\) and \(3, 1\)"):
+        stats.paired_difference(x, y[:3])
+
+
 def _write_fixture(root: Path, short_run: str = "qmix-n8-s2") -> Path:
     """A results folder as a sweep leaves it: result.json + metrics.csv per run."""
     for (algo, n), seeds in PAPER_LIKE.items():

@@ -47,6 +47,7 @@ __all__ = [
     "iqm_with_ci",
     "probability_of_improvement",
     "mean_difference",
+    "paired_difference",
     "iqm_by_task",
     "poi_by_task",
 ]
@@ -168,6 +169,22 @@ def mean_difference(
     """``(mean(X) - mean(Y), low, high)``: the difference of the means over all runs and tasks,
     with the runs of X and of Y resampled independently (the same bootstrap as above)."""
     return _two_sample(x, y, lambda a, b: a.mean() - b.mean(), reps, seed, confidence)
+
+
+def paired_difference(
+    x, y, reps: int = 2000, seed: int = 0, confidence: float = 0.95
+) -> tuple[float, float, float]:
+    """``(mean(X - Y), low, high)`` for paired runs: ``x[k]`` and ``y[k]`` share a seed (and, when
+    they ran side by side, the machine's load), and the pairs' differences are resampled, so
+    what a pair shares cancels. ``x`` and ``y``: ``[runs]`` or ``[runs, tasks]``, one shape."""
+    a, b = as_matrix(x), as_matrix(y)
+    if a.shape != b.shape:
+        raise ValueError(f"paired scores need one shape, got {a.shape} and {b.shape}")
+    points, intervals = interval_estimates(
+        {"d": a - b}, lambda d: np.array([d.mean()]), reps=reps, seed=seed, confidence=confidence
+    )
+    lo, hi = intervals["d"][:, 0]
+    return float(points["d"][0]), float(lo), float(hi)
 
 
 def _columns(columns: Mapping[str, Sequence[float]]) -> tuple[list[str], np.ndarray | None]:
