@@ -12,7 +12,8 @@ gives, mean ± std over seeds, the 100-epoch training success at fixed times (``
 peak and final success, the drop after the peak, the decline of the 3-minute means, final
 collisions, frames, and the unseen-map success; a plot shows the success curves (mean over
 seeds) per robot count. ``--compare`` adds each row's difference to reference rows, with
-bootstrap CIs over the seeds (``compare.md``, and ``compare.png`` with every seed's value).
+bootstrap CIs over the seeds, and the paired difference over the seeds both rows ran
+(``compare.md``, and ``compare.png`` with every seed's value).
 
     python benchmarks/ablation.py --robots 2 4 --seeds 0 1 2 --budget 900 --marks 300 900
     python benchmarks/ablation.py --rows defaults iql-mean-geodesic --budget 300 --marks 300
