@@ -429,7 +429,8 @@ def compare(summaries: dict[tuple[str, int], list[dict[str, float]]], references
     of improvement) with its CI; the seeds of each row are resampled independently. The CIs
     need 2 seeds on each side. Last, over the seeds that both rows ran (their summaries'
     ``"seed"``), the paired difference, its CI from resampling the pairs, and the pairs'
-    count: tighter when each pair ran side by side, as the machine's drift then cancels."""
+    count. It is tighter only when a pair's two runs score alike: on navigation, runs side by
+    side shared the machine's speed but not their scores (docs/gdq-stability.md, section 19)."""
     from torchrl_gdq.bench import stats
 
     head = ["row", "reference", "N", "seeds", "row %", "reference %", "difference [95 % CI]",
