@@ -218,6 +218,11 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
         "gdq",
         [],
     ),
+    "fit-action": (
+        "GDQ, chosen defaults, V_G,i + Ã_i(s, a) fitted to the robots' kind of target",
+        "gdq",
+        ["algo.estimator_fit=action"],
+    ),
     **{
         slug: (label, algo, [*PAPER, *overrides])
         for slug, (label, algo, overrides) in _FLIPS_OF_PAPER.items()

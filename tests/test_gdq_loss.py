@@ -46,9 +46,13 @@ def reference(data: TensorDict, D: int, case: dict, hand) -> dict:
         mask = {"survival": sum(alive[b]) / N, "all": max(alive[b]), "none": 1.0}[
             case["termination"]
         ]
-        R = sum(G[b]) / N if case["team"] == "mean" else sum(G[b])
+        team = (lambda x: sum(x) / N) if case["team"] == "mean" else sum
         vg = sum(c * a["v"] for c, a in zip(EST_ONLINE[0], row, strict=True)) + EST_ONLINE[1]
-        global_losses.append(hand.elementwise(R + disc[b] * mask * vg_next - vg, lf))
+        y_c = team(G[b]) + disc[b] * mask * vg_next
+        if case["fit"] == "action":  # the agents' advantages, masked by their own termination
+            y_c += disc[b] * team([alive[b][i] * a["adv_next"] for i, a in enumerate(row)])
+            vg += team([sum(a["q"]) / D - a["v"] for a in row])  # mean_d Ã_i^d(s, a_d)
+        global_losses.append(hand.elementwise(y_c - vg, lf))
     wsum = sum(weight)
     return {
         "loss_agents": sum(wb * lb for wb, lb in zip(weight, agent_losses, strict=True)) / wsum,
@@ -66,6 +70,7 @@ def _gdq(stub_qnet, linear_mixer, D: int, case: dict) -> GDQLoss:
         agent_target=case["agent_target"],
         next_value_from=case["next_value_from"],
         estimator_target=case["estimator_target"],
+        estimator_fit=case["fit"],
         global_value_weight=case["w"],
         team_reward=case["team"],
         global_termination=case["termination"],
@@ -99,6 +104,7 @@ BASE = dict(
     loss_function="l2",
     priority="mean",
     branch="each",
+    fit="state",
     terminated=None,
     steps=None,
     weight=None,
@@ -141,6 +147,18 @@ CASES = {
         priority="max",
     ),
     "D1-all-n3": dict(D=1, terminated=ALL_TERMINAL, steps=[[3], [3], [3]], termination="all"),
+    "D2-fit-action-terminal-n3": dict(
+        D=2, terminated=SOME_TERMINAL, steps=[[3], [1], [3]], fit="action"
+    ),
+    "D2-fit-action-sum-all-huber-PER": dict(
+        D=2,
+        terminated=ALL_TERMINAL,
+        fit="action",
+        team="sum",
+        termination="all",
+        loss_function="smooth_l1",
+        weight=[1.0, 0.3, 0.6],
+    ),
 }
 
 
@@ -175,10 +193,12 @@ PER_AGENT_ONLINE = ([[1.0, -0.5], [0.25, 2.0]], [0.3, -0.2])  # V_G,i = sum_j W_
 PER_AGENT_TARGET = ([[0.7, 0.2], [-0.4, 0.9]], [-0.1, 0.05])
 
 
-@pytest.mark.parametrize("w", [1.0, 0.5])
-def test_per_agent_estimator_matches_hand_computation(w, stub_qnet, make_batch, hand):
+@pytest.mark.parametrize("w, fit", [(1.0, "state"), (0.5, "state"), (0.5, "action")])
+def test_per_agent_estimator_matches_hand_computation(w, fit, stub_qnet, make_batch, hand):
     """One V_G,i per agent: y_i = G_i + g^n (1-t_i)(w V_G,i' + (1-w) V_i' + Ã_i'),
-    y_c,i = G_i + g^n (1-t_i) V_G,i'; team_reward and global_termination play no part."""
+    y_c,i = G_i + g^n (1-t_i) V_G,i' fitted by V_G,i (``fit="state"``), or
+    y_c,i = G_i + g^n (1-t_i)(V_G,i' + Ã_i') by V_G,i + Ã_i(s, a) (``"action"``);
+    team_reward and global_termination play no part."""
     D = 2
     steps, weight = torch.tensor([[3], [1], [2]]), torch.tensor([0.2, 1.0, 0.5])
     data = make_batch(B, N, D, K, terminated=SOME_TERMINAL, steps=steps, weight=weight, seed=4)
@@ -190,6 +210,7 @@ def test_per_agent_estimator_matches_hand_computation(w, stub_qnet, make_batch, 
         global_value_weight=w,
         team_reward="sum",  # ignored with one value per agent
         global_termination="none",
+        estimator_fit=fit,
     )
     for params, (W, bias) in (
         (loss.global_value_network_params, PER_AGENT_ONLINE),
@@ -219,8 +240,12 @@ def test_per_agent_estimator_matches_hand_computation(w, stub_qnet, make_batch, 
                 w * vg_next + (1 - w) * a["v_next"] + a["adv_next"]
             )
             per_agent += [(y - q) ** 2 for q in a["q"]]
+            fitted = lin(*PER_AGENT_ONLINE, v_now, i)
             y_c = G[b][i] + disc[b] * alive[b][i] * vg_next
-            per_est.append((y_c - lin(*PER_AGENT_ONLINE, v_now, i)) ** 2)
+            if fit == "action":
+                fitted += sum(a["q"]) / D - a["v"]
+                y_c += disc[b] * alive[b][i] * a["adv_next"]
+            per_est.append((y_c - fitted) ** 2)
         agent_losses.append(sum(per_agent) / (N * D))
         global_losses.append(sum(per_est) / N)
     wsum = sum(pw)
@@ -283,6 +308,23 @@ def test_residual_estimator_starts_with_the_independent_target(make_batch):
     torch.testing.assert_close(gdq["loss_agents"], iql["loss_agents"])
     plain = _real_loss(per_agent=True)(data.clone())
     assert not torch.allclose(plain["loss_agents"], iql["loss_agents"])
+
+
+def test_action_fit_starts_with_the_agents_own_loss(make_batch):
+    """With ``estimator_fit="action"`` the estimator fits the agents' own target: a residual
+    per-agent estimator (V_G,i = V_i before any update) has the agents' loss (branches' mean)
+    and their TD errors. The paper's fit bootstraps without the advantage and differs."""
+    data = make_batch(8, 3, 2, K, obs_features=6, terminated=torch.rand(8, 3, 1) < 0.3)
+    kwargs = dict(per_agent=True, residual=True, branch_loss="mean")
+    out = _real_loss(estimator_fit="action", **kwargs)(data)
+    torch.testing.assert_close(out["loss_global"], out["loss_agents"])
+    torch.testing.assert_close(out["global_td_abs_mean"], out["agent_td_abs_mean"])
+    paper = _real_loss(estimator_fit="state", **kwargs)(data)
+    assert not torch.isclose(paper["loss_global"], paper["loss_agents"])
+    with pytest.raises(
+        ValueError, match=r"estimator_fit must be one of \('state', 'action'\), got 'q'"
+    ):
+        _real_loss(estimator_fit="q")
 
 
 @pytest.mark.parametrize("updater", ["hard", "soft"])

@@ -71,6 +71,18 @@ def chosen_action_value(action_value: torch.Tensor, action: torch.Tensor) -> tor
     return action_value.gather(-1, action.unsqueeze(-1)).squeeze(-1)
 
 
+def centred_advantage(advantage: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``mean_d Ã^d(s, a_d)``, ``Ã = A - mean_K A``: ``[*B, N, D, K]`` at ``[*B, N, D]`` -> ``[*B, N, 1]``.
+
+    Examples:
+        >>> a = torch.tensor([[[[0.0, 2.0], [1.0, 1.0]]]])  # one agent, D=2 branches of K=2
+        >>> centred_advantage(a, torch.tensor([[[1, 0]]]))
+        tensor([[[0.5000]]])
+    """
+    centred = advantage - advantage.mean(dim=-1, keepdim=True)
+    return centred.gather(-1, index.unsqueeze(-1)).mean(dim=-2)
+
+
 class Transition(NamedTuple):
     """The parts of a replayed transition every loss needs (``N`` agents, ``D`` branches).
 
@@ -339,9 +351,8 @@ class BranchingQLossBase(LossModule):
             )
         else:
             value, advantage = value_online, advantage_online
-        best = advantage_online.argmax(dim=-1, keepdim=True)  # a*_d  [*B, N, D, 1]
-        centred = advantage - advantage.mean(dim=-1, keepdim=True)
-        return NextValues(value, value_online, centred.gather(-1, best).mean(dim=-2))
+        best = advantage_online.argmax(dim=-1)  # a*_d  [*B, N, D]
+        return NextValues(value, value_online, centred_advantage(advantage, best))
 
     # -- targets, losses, priorities --------------------------------------------------
     def _regressed(self, chosen: torch.Tensor) -> torch.Tensor:
@@ -411,6 +422,7 @@ __all__ = [
     "BranchingQLossBase",
     "NextValues",
     "Transition",
+    "centred_advantage",
     "chosen_action_value",
     "run_module",
     "team_reduce",

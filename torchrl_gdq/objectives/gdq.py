@@ -15,12 +15,14 @@ from torchrl_gdq.objectives.common import (
     BranchingQLossBase,
     _check_choice,
     _require,
+    centred_advantage,
     chosen_action_value,
     run_module,
     team_reduce,
 )
 
 GLOBAL_TERMINATIONS = ("survival", "all", "none")
+ESTIMATOR_FITS = ("state", "action")
 
 
 class GDQLoss(BranchingQLossBase):
@@ -40,7 +42,13 @@ class GDQLoss(BranchingQLossBase):
     - or, when the estimator writes one value per agent ``V_G,i`` ``[*B, N, 1]`` (e.g.
       ``GlobalValueMixer(N, per_agent=True)``), ``V_G,i'`` enters agent ``i``'s target and the
       estimator learns each agent's own return: ``y_c,i = G_i + gamma^n (1 - term_i) V_G,i'``
-      (``team_reward`` and ``global_termination`` then play no part).
+      (``team_reward`` and ``global_termination`` then play no part);
+    - with ``estimator_fit="action"``, the estimator's prediction and bootstrap carry the
+      agents' advantages as the agents' own do: ``V_G,i(v) + mean_d Ã_i^d(s, a_d)`` is fitted
+      to ``G_i + gamma^n (1 - term_i) (V_G,i' + mean_d Ã_i^d(s', a*_d))``, the agent target
+      at ``w = 1``; the joint ``V_G + R_i[mean_d Ã_i^d(s, a_d)]`` to
+      ``R + gamma^n (M V_G' + R_i[(1 - term_i) mean_d Ã_i^d(s', a*_d)])``, ``R_i`` the mean
+      (or sum) over agents.
 
     ``loss_agents`` sends no gradient into the estimator and ``loss_global`` none into the
     agents, so their sum can be minimised with one optimiser. The priority
@@ -64,6 +72,15 @@ class GDQLoss(BranchingQLossBase):
         estimator_target: the estimator's own target copy computes ``f_c'`` (the paper).
             ``False``: the online estimator, detached (torchrl's ``delay_value=False``).
             Defaults to ``True``.
+        estimator_fit: ``"state"``: ``V_G`` is fitted to ``R + gamma^n M V_G'`` (the paper).
+            With mean-centred advantages ``V_i`` is the value of the *average* action, so this
+            ``V_G`` learns the replayed actions' n steps and then the average action, while the
+            agents bootstrap on the greedy one; ``V_G' - V_i'`` then carries the advantage of
+            the replayed actions and pulls the agent targets down while those are exploratory
+            (``docs/gdq-stability.md`` section 20). ``"action"``: the estimator fits the
+            agents' value of their action, ``V_G + Ã(s, a)``, to the agents' own kind of target,
+            ``R + gamma^n M (V_G' + Ã(s', a*))``, so that ``V_G,i = V_i`` at the agents' fixed
+            point. Defaults to ``"state"``.
         global_value_weight: ``w`` in ``V_part``; ``1.0`` is the paper. Defaults to ``1.0``.
         team_reward: ``"mean"`` or ``"sum"`` of the ``G_i`` for ``R``. Defaults to ``"mean"``.
         global_termination: ``M`` in the estimator target: ``"survival"`` =
@@ -133,6 +150,7 @@ class GDQLoss(BranchingQLossBase):
         agent_target: bool = True,
         next_value_from: Literal["target", "online"] | None = None,
         estimator_target: bool = True,
+        estimator_fit: Literal["state", "action"] = "state",
         global_value_weight: float = 1.0,
         team_reward: Literal["mean", "sum"] = "mean",
         global_termination: Literal["survival", "all", "none"] = "survival",
@@ -159,6 +177,7 @@ class GDQLoss(BranchingQLossBase):
             raise ValueError("next_value_from='target' needs agent_target=True.")
         _check_choice("team_reward", team_reward, TEAM_REWARDS)
         _check_choice("global_termination", global_termination, GLOBAL_TERMINATIONS)
+        _check_choice("estimator_fit", estimator_fit, ESTIMATOR_FITS)
         if not 0.0 <= float(global_value_weight) <= 1.0:
             raise ValueError(f"global_value_weight must be in [0, 1], got {global_value_weight}.")
         if not isinstance(global_value_network, TensorDictModule):
@@ -169,6 +188,7 @@ class GDQLoss(BranchingQLossBase):
             )
         self.next_value_from = next_value_from
         self.estimator_target = bool(estimator_target)
+        self.estimator_fit = estimator_fit
         self.global_value_weight = float(global_value_weight)
         self.team_reward = team_reward
         self.global_termination = global_termination
@@ -201,10 +221,17 @@ class GDQLoss(BranchingQLossBase):
             return nonterminal.amax(dim=-2)
         return torch.ones_like(nonterminal[..., 0, :])
 
+    def _estimator_advantage(self, advantage: torch.Tensor, per_agent: bool) -> torch.Tensor:
+        """The agents' advantages ``[*B, N, 1]`` in the estimator's fit: ``[*B, N, 1]`` (per
+        agent) or their team mean or sum ``[*B, 1]`` with ``estimator_fit="action"``, else 0."""
+        if self.estimator_fit == "state":
+            return torch.zeros((), dtype=advantage.dtype, device=advantage.device)
+        return advantage if per_agent else team_reduce(advantage, self.team_reward)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Losses and diagnostics (a TensorDict with no batch size); writes ``"td_error"``."""
         tr = self._transition(tensordict)
-        value, _, action_value = self._agent_outputs(
+        value, advantage, action_value = self._agent_outputs(
             tensordict, self.agent_network_params, tr.action
         )
         chosen = self._regressed(chosen_action_value(action_value, tr.action))  # [*B, N, D or 1]
@@ -220,20 +247,23 @@ class GDQLoss(BranchingQLossBase):
             value_part = w * v_g + (1.0 - w) * next_value
             agent_target = self._agent_target(tr, value_part + nxt.advantage)  # [*B, N, 1]
             if per_agent:
-                global_target = self._agent_target(tr, next_global)
+                next_adv = self._estimator_advantage(nxt.advantage, per_agent)
+                global_target = self._agent_target(tr, next_global + next_adv)
             else:
-                global_target = (
-                    team_reduce(tr.reward, self.team_reward)
-                    + tr.discount * self._survival(tr.nonterminal) * next_global
+                next_adv = self._estimator_advantage(tr.nonterminal * nxt.advantage, per_agent)
+                global_target = team_reduce(tr.reward, self.team_reward) + tr.discount * (
+                    self._survival(tr.nonterminal) * next_global + next_adv
                 )
+            taken = self._estimator_advantage(centred_advantage(advantage, tr.action), per_agent)
         global_value = self._global_value(value.detach(), self.global_value_network_params)
+        fitted = global_value + taken
 
         agent_td = agent_target - chosen
-        global_td = (global_target - global_value).detach()
+        global_td = (global_target - fitted).detach()
         self._write_priority(tensordict, agent_td.abs())
         return TensorDict(
             loss_agents=self._distance(chosen, agent_target, tr.weight),
-            loss_global=self._distance(global_value, global_target, tr.weight),
+            loss_global=self._distance(fitted, global_target, tr.weight),
             **self._agent_diagnostics(tr, value),
             global_value_mean=global_value.detach().mean(),
             next_global_value_mean=next_global.mean(),

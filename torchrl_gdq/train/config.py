@@ -112,6 +112,9 @@ class AlgoConfig:
     # the estimator MLP's hidden widths ([] is one linear layer; the paper: two of 64)
     estimator_num_cells: tuple[int, ...] = ()
     estimator_target: bool = True  # V_G' from the estimator's target copy (the paper), or online
+    # what the estimator fits: V_G to R + gamma^n V_G' (state, the paper), or V_G + Ã(s, a) to the
+    # robots' kind of target R + gamma^n (V_G' + Ã(s', a*)) (action; docs/gdq-stability.md s. 20)
+    estimator_fit: Literal["state", "action"] = "state"
     team_reward: Literal["mean", "sum"] = "mean"
     global_termination: Literal["survival", "all", "none"] = "survival"
     # QMIX / VDN bootstrap mask; auto: survival for QMIX (its hypernetwork bias carried crashed
@@ -523,6 +526,7 @@ ADDED_KEYS: dict[str, dict[str, Any]] = {
         "estimator_equivariant": False,
         "estimator_others_only": False,
         "estimator_target": True,
+        "estimator_fit": "state",
         "branch_loss": "each",
         "estimator_num_cells": [64, 64],
     },
