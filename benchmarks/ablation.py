@@ -263,12 +263,11 @@ def _curve(run_dir: Path) -> list[dict[str, float]]:
         ]
 
 
-def _at(curve: list[dict[str, float]], when: float, x: str = "time_s") -> float:
-    """The last logged training success at or before ``when`` (seconds of training, or env
-    steps with ``x="frames"``); nan if the run ended earlier."""
+def _at(curve: list[dict[str, float]], when: float, x: str = "time_s", key: str = "train/success") -> float:  # fmt: skip
+    """The last logged training success (or column ``key``) at or before ``when`` (seconds of
+    training, or env steps with ``x="frames"``); nan if the run ended earlier."""
     if not curve or curve[-1][x] < when * 0.98:
         return math.nan
-    key = "train/success"
     before = [r[key] for r in curve if r[x] <= when and math.isfinite(r[key])]
     return before[-1] if before else math.nan
 

@@ -1,0 +1,121 @@
+"""The robots' state values and GDQ's estimator offset ``V_G,i - V_i`` over training, per row.
+
+Reads the run folders of ``benchmarks/ablation.py`` (no training): the replayed states' mean
+``V_i`` (``loss/agent_value_mean``) and, for GDQ, ``V_G,i - V_i`` on the same states
+(``loss/global_value_mean`` minus it) at fixed env steps, mean ± std over seeds, and plots
+both against env steps. A negative offset lowers every robot target that bootstraps on
+``V_G'`` (``docs/gdq-stability.md`` section 20).
+
+    python benchmarks/value_offset.py --results runs/ablation15-epyc --robots 4 \\
+        --rows others-only-linear-mean-geodesic fit-action iql-mean-geodesic \\
+        --frame-marks 50000 100000 200000 300000 450000 --out docs/images/value-offset.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import textwrap
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+from ablation import ROWS, _at, _curve, finished_runs, pm  # noqa: E402
+
+VALUE, GLOBAL = "loss/agent_value_mean", "loss/global_value_mean"
+
+
+def offset_curve(curve: list[dict[str, float]]) -> list[dict[str, float]]:
+    """``curve`` with ``"offset"`` = ``V_G - V_i`` per row (nan where no estimator logged)."""
+    return [{**r, "offset": r.get(GLOBAL, math.nan) - r.get(VALUE, math.nan)} for r in curve]
+
+
+def row_values(runs: list[Path], frame_marks: list[float]) -> dict[str, list[float]]:
+    """``{"V@m": [per seed], "offset@m": [per seed]}`` at each env-step mark ``m``."""
+    curves = [offset_curve(_curve(r)) for r in runs]
+    out: dict[str, list[float]] = {}
+    for m in frame_marks:
+        out[f"V@{m:g}"] = [_at(c, m, "frames", VALUE) for c in curves]
+        out[f"offset@{m:g}"] = [_at(c, m, "frames", "offset") for c in curves]
+    return out
+
+
+def table(results: Path, slugs: list[str], n: int, frame_marks: list[float], seeds) -> str:
+    """One markdown row per row slug: seeds, then ``V_i`` and ``V_G - V_i`` at each mark."""
+    marks = [f"{m / 1000:g}k" for m in frame_marks]
+    head = ["row", "seeds", *[f"V_i at {m}" for m in marks], *[f"V_G - V_i at {m}" for m in marks]]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for slug in slugs:
+        runs = finished_runs(results, slug, n, seeds)
+        if not runs:
+            continue
+        values = row_values(runs, frame_marks)
+        cells = [ROWS[slug][0], str(len(runs))]
+        cells += [pm(values[f"V@{m:g}"], 2) for m in frame_marks]
+        cells += [pm(values[f"offset@{m:g}"], 3) for m in frame_marks]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot(results: Path, slugs: list[str], n: int, seeds, path: Path) -> None:
+    """``V_i`` and ``V_G - V_i`` against env steps, each row's mean over seeds (band: ± std)."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharex=True)
+    for slug in slugs:
+        curves = [offset_curve(_curve(r)) for r in finished_runs(results, slug, n, seeds)]
+        if not curves:
+            continue
+        end = min(c[-1]["frames"] for c in curves)
+        grid = np.linspace(0.0, end, 200)
+        label = textwrap.fill(f"{ROWS[slug][0]} ({len(curves)} seeds)", 50)
+        for ax, key in zip(axes, (VALUE, "offset"), strict=True):
+            ys = np.array(
+                [np.interp(grid, [r["frames"] for r in c], [r[key] for r in c]) for c in curves]
+            )
+            if not np.isfinite(ys).any():
+                continue
+            line = ax.plot(grid, ys.mean(0), label=label)[0]
+            ax.fill_between(grid, ys.mean(0) - ys.std(0), ys.mean(0) + ys.std(0), alpha=0.2, color=line.get_color())  # fmt: skip
+    axes[0].set_ylabel("mean V_i of the replayed states")
+    axes[1].set_ylabel("V_G,i - V_i on the same states")
+    axes[1].axhline(0.0, color="k", lw=0.8)
+    for ax in axes:
+        ax.set_xlabel("env steps (all envs)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"N = {n}: the robots' values and the estimator's offset")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--results", type=Path, default=Path("runs/ablation"))
+    p.add_argument("--rows", nargs="+", required=True, metavar="ROW")
+    p.add_argument("--robots", type=int, default=4)
+    p.add_argument(
+        "--seeds", type=int, nargs="+", help="seeds to read (default: every finished one)"
+    )
+    p.add_argument("--frame-marks", type=float, nargs="+", default=[5e4, 1e5, 2e5, 3e5, 4.5e5])
+    p.add_argument("--out", type=Path, help="the plot (default: <results>/value-offset-n<N>.png)")
+    args = p.parse_args(argv)
+    unknown = [r for r in args.rows if r not in ROWS]
+    if unknown:
+        p.error(f"unknown rows {unknown}: expected some of {list(ROWS)}")
+    if not any(finished_runs(args.results, r, args.robots, args.seeds) for r in args.rows):
+        print(f"no finished runs of {args.rows} at N={args.robots} under {args.results}", file=sys.stderr)  # fmt: skip
+        return 1
+    print(table(args.results, args.rows, args.robots, args.frame_marks, args.seeds))
+    out = args.out or args.results / f"value-offset-n{args.robots}.png"
+    plot(args.results, args.rows, args.robots, args.seeds, out)
+    print(out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
