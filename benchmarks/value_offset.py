@@ -29,14 +29,19 @@ from ablation import ROWS, _at, _curve, finished_runs, pm  # noqa: E402
 VALUE, GLOBAL = "loss/agent_value_mean", "loss/global_value_mean"
 
 
-def offset_curve(curve: list[dict[str, float]]) -> list[dict[str, float]]:
-    """``curve`` with ``"offset"`` = ``V_G - V_i`` per row (nan where no estimator logged)."""
-    return [{**r, "offset": r.get(GLOBAL, math.nan) - r.get(VALUE, math.nan)} for r in curve]
+def offset_curve(run: Path, slug: str) -> list[dict[str, float]]:
+    """The run's logged rows with ``"offset"`` = ``V_G - V_i`` (nan but for GDQ's rows: VDN and
+    QMIX log their mixed ``Q_tot`` under the same column)."""
+    gdq = ROWS[slug][1] == "gdq"
+    return [
+        {**r, "offset": r.get(GLOBAL, math.nan) - r.get(VALUE, math.nan) if gdq else math.nan}
+        for r in _curve(run)
+    ]
 
 
-def row_values(runs: list[Path], frame_marks: list[float]) -> dict[str, list[float]]:
+def row_values(runs: list[Path], slug: str, frame_marks: list[float]) -> dict[str, list[float]]:
     """``{"V@m": [per seed], "offset@m": [per seed]}`` at each env-step mark ``m``."""
-    curves = [offset_curve(_curve(r)) for r in runs]
+    curves = [offset_curve(r, slug) for r in runs]
     out: dict[str, list[float]] = {}
     for m in frame_marks:
         out[f"V@{m:g}"] = [_at(c, m, "frames", VALUE) for c in curves]
@@ -53,7 +58,7 @@ def table(results: Path, slugs: list[str], n: int, frame_marks: list[float], see
         runs = finished_runs(results, slug, n, seeds)
         if not runs:
             continue
-        values = row_values(runs, frame_marks)
+        values = row_values(runs, slug, frame_marks)
         cells = [ROWS[slug][0], str(len(runs))]
         cells += [pm(values[f"V@{m:g}"], 2) for m in frame_marks]
         cells += [pm(values[f"offset@{m:g}"], 3) for m in frame_marks]
@@ -65,7 +70,7 @@ def plot(results: Path, slugs: list[str], n: int, seeds, path: Path) -> None:
     """``V_i`` and ``V_G - V_i`` against env steps, each row's mean over seeds (band: ± std)."""
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharex=True)
     for slug in slugs:
-        curves = [offset_curve(_curve(r)) for r in finished_runs(results, slug, n, seeds)]
+        curves = [offset_curve(r, slug) for r in finished_runs(results, slug, n, seeds)]
         if not curves:
             continue
         end = min(c[-1]["frames"] for c in curves)

@@ -242,7 +242,9 @@ def test_value_offset_reads_v_and_the_estimators_offset(tmp_path, capsys):
         rows = [(1e4, 0.5, 0.5), (5e4, v, vg), (9e4, 9.0, 9.0)]
         _value_run(tmp_path / "defaults" / f"gdq-n4-s{seed}", rows)
     _value_run(tmp_path / "iql" / "iql-n4-s0", [(1e4, 0.4, None), (5e4, 2.6, None)])
-    md = value_offset.table(tmp_path, ["defaults", "iql"], 4, [5e4, 1e5], None)
+    _value_run(tmp_path / "vdn" / "vdn-n4-s0", [(1e4, 0.4, 0.9), (5e4, 2.6, 5.3)])  # Q_tot
+    md = value_offset.table(tmp_path, ["defaults", "iql", "vdn"], 4, [5e4, 1e5], None)
+    assert f"| {ablation.ROWS['vdn'][0]} | 1 | 2.60 | - | - | - |" in md
     # V at 50k: 2.0 and 3.0; offset -0.2 and 0; at 100k every run has ended: "-"
     assert f"| {ablation.ROWS['defaults'][0]} | 2 | 2.50 ± 0.71 | - | -0.100 ± 0.141 | - |" in md
     assert f"| {ablation.ROWS['iql'][0]} | 1 | 2.60 | - | - | - |" in md
