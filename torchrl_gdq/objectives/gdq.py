@@ -221,13 +221,6 @@ class GDQLoss(BranchingQLossBase):
             return nonterminal.amax(dim=-2)
         return torch.ones_like(nonterminal[..., 0, :])
 
-    def _estimator_advantage(self, advantage: torch.Tensor, per_agent: bool) -> torch.Tensor:
-        """The agents' advantages ``[*B, N, 1]`` in the estimator's fit: ``[*B, N, 1]`` (per
-        agent) or their team mean or sum ``[*B, 1]`` with ``estimator_fit="action"``, else 0."""
-        if self.estimator_fit == "state":
-            return torch.zeros((), dtype=advantage.dtype, device=advantage.device)
-        return advantage if per_agent else team_reduce(advantage, self.team_reward)
-
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Losses and diagnostics (a TensorDict with no batch size); writes ``"td_error"``."""
         tr = self._transition(tensordict)
@@ -246,17 +239,21 @@ class GDQLoss(BranchingQLossBase):
             v_g = next_global if per_agent else next_global.unsqueeze(-2)  # [*B, N or 1, 1]
             value_part = w * v_g + (1.0 - w) * next_value
             agent_target = self._agent_target(tr, value_part + nxt.advantage)  # [*B, N, 1]
+            action_fit = self.estimator_fit == "action"
             if per_agent:
-                next_adv = self._estimator_advantage(nxt.advantage, per_agent)
-                global_target = self._agent_target(tr, next_global + next_adv)
+                bootstrap = next_global + nxt.advantage if action_fit else next_global
+                global_target = self._agent_target(tr, bootstrap)
             else:
-                next_adv = self._estimator_advantage(tr.nonterminal * nxt.advantage, per_agent)
-                global_target = team_reduce(tr.reward, self.team_reward) + tr.discount * (
-                    self._survival(tr.nonterminal) * next_global + next_adv
-                )
-            taken = self._estimator_advantage(centred_advantage(advantage, tr.action), per_agent)
+                bootstrap = self._survival(tr.nonterminal) * next_global
+                if action_fit:  # each agent's advantage masked by its own termination
+                    masked = tr.nonterminal * nxt.advantage
+                    bootstrap = bootstrap + team_reduce(masked, self.team_reward)
+                global_target = team_reduce(tr.reward, self.team_reward) + tr.discount * bootstrap
         global_value = self._global_value(value.detach(), self.global_value_network_params)
-        fitted = global_value + taken
+        fitted = global_value
+        if action_fit:  # the agents' value of the replayed action, through the estimator
+            taken = centred_advantage(advantage.detach(), tr.action)  # [*B, N, 1]
+            fitted = global_value + (taken if per_agent else team_reduce(taken, self.team_reward))
 
         agent_td = agent_target - chosen
         global_td = (global_target - fitted).detach()
