@@ -263,7 +263,9 @@ def _curve(run_dir: Path) -> list[dict[str, float]]:
         ]
 
 
-def _at(curve: list[dict[str, float]], when: float, x: str = "time_s", key: str = "train/success") -> float:  # fmt: skip
+def _at(
+    curve: list[dict[str, float]], when: float, x: str = "time_s", key: str = "train/success"
+) -> float:
     """The last logged training success (or column ``key``) at or before ``when`` (seconds of
     training, or env steps with ``x="frames"``); nan if the run ended earlier."""
     if not curve or curve[-1][x] < when * 0.98:

@@ -78,9 +78,9 @@ class GDQLoss(BranchingQLossBase):
             agents bootstrap on the greedy one; ``V_G' - V_i'`` then carries the advantage of
             the replayed actions and pulls the agent targets down while those are exploratory
             (``docs/gdq-stability.md`` section 20). ``"action"``: the estimator fits the
-            agents' value of their action, ``V_G + Ã(s, a)``, to the agents' own kind of target,
-            ``R + gamma^n M (V_G' + Ã(s', a*))``, so that ``V_G,i = V_i`` at the agents' fixed
-            point. Defaults to ``"state"``.
+            agents' value of their action, ``V_G + Ã(s, a)``, to the agents' own kind of target
+            (``V_G' + Ã(s', a*)`` bootstrapped; the formulas above), so that ``V_G,i = V_i`` at
+            the agents' fixed point. Defaults to ``"state"``.
         global_value_weight: ``w`` in ``V_part``; ``1.0`` is the paper. Defaults to ``1.0``.
         team_reward: ``"mean"`` or ``"sum"`` of the ``G_i`` for ``R``. Defaults to ``"mean"``.
         global_termination: ``M`` in the estimator target: ``"survival"`` =
