@@ -146,6 +146,12 @@ _FLIPS_OF_PAPER: dict[str, tuple[str, str, list[str]]] = {
         "iql",
         [GEODESIC, BRANCH_MEAN],
     ),
+    "iql-mean-shared-geodesic": (
+        "IQL, progress around obstacles, half of each reward shared, the mean of the branches' Q "
+        "fitted",
+        "iql",
+        [GEODESIC, SHARED, BRANCH_MEAN],
+    ),
     "w0.5-geodesic": (
         "GDQ, progress around obstacles, half V_G,i' half V_i' (w=0.5)",
         "gdq",
@@ -222,6 +228,25 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
         "GDQ, chosen defaults, V_G,i + Ã_i(s, a) fitted to the robots' kind of target",
         "gdq",
         ["algo.estimator_fit=action"],
+    ),
+    "shared": ("GDQ, chosen defaults, half of each reward shared", "gdq", [SHARED]),
+    "fit-action-shared": (
+        "GDQ, chosen defaults, half of each reward shared, V_G,i + Ã_i(s, a) fitted to the "
+        "robots' kind of target",
+        "gdq",
+        [SHARED, "algo.estimator_fit=action"],
+    ),
+    "baseline": (
+        "GDQ, chosen defaults, the action fit, the estimator's offset at s subtracted from each "
+        "robot target",
+        "gdq",
+        ["algo.estimator_fit=action", "algo.estimator_baseline=true"],
+    ),
+    "baseline-shared": (
+        "GDQ, chosen defaults, half of each reward shared, the action fit, the estimator's "
+        "offset at s subtracted from each robot target",
+        "gdq",
+        [SHARED, "algo.estimator_fit=action", "algo.estimator_baseline=true"],
     ),
     **{
         slug: (label, algo, [*PAPER, *overrides])

@@ -141,6 +141,7 @@ def test_chosen_training_defaults_are_pinned():
     assert a.estimator_others_only and a.estimator_num_cells == ()
     assert a.branch_loss == "mean"  # the branches' mean fitted to y_i (not every branch)
     assert a.estimator_fit == "state"  # V_G fitted to R + gamma^n V_G' (the paper)
+    assert not a.estimator_baseline  # the robot target bootstraps on V_G' alone (the paper)
     small = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[8]"])
     env = builders.make_env(small)
     loss, _ = builders.make_loss(small, builders.make_qnet(small, env), env)
@@ -150,6 +151,7 @@ def test_chosen_training_defaults_are_pinned():
     assert len(mixer.net) == 1 and mixer.net[0].in_features == 1  # one linear layer
     assert loss.global_termination == "survival" and loss.next_value_from == "target"
     assert loss.agent_target and loss.branch_loss == "mean" and loss.estimator_fit == "state"
+    assert not loss.estimator_baseline
     iql = load_config(overrides=["algo=iql", "env.n_robots=2"])
     assert builders.make_loss(iql, builders.make_qnet(iql, env), env)[0].branch_loss == "mean"
     # coop_nav keeps the paper's estimator: one joint V_G from an MLP over all V_j

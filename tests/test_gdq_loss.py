@@ -31,8 +31,11 @@ def reference(data: TensorDict, D: int, case: dict, hand) -> dict:
     agent_losses, global_losses, priorities, targets = [], [], [], []
     for b, row in enumerate(agents):
         vg_next = sum(c * a[v_key] for c, a in zip(est_next[0], row, strict=True)) + est_next[1]
+        vg = sum(c * a["v"] for c, a in zip(EST_ONLINE[0], row, strict=True)) + EST_ONLINE[1]
         y = [
-            G[b][i] + disc[b] * alive[b][i] * (w * vg_next + (1 - w) * a[v_key] + a["adv_next"])
+            G[b][i]
+            + disc[b] * alive[b][i] * (w * vg_next + (1 - w) * a[v_key] + a["adv_next"])
+            - (w * (vg - a["v"]) if case["baseline"] else 0.0)  # the offset at s, unmasked
             for i, a in enumerate(row)
         ]
         fitted = (lambda a: a["q"]) if case["branch"] == "each" else (lambda a: [sum(a["q"]) / D])
@@ -47,7 +50,6 @@ def reference(data: TensorDict, D: int, case: dict, hand) -> dict:
             case["termination"]
         ]
         team = (lambda x: sum(x) / N) if case["team"] == "mean" else sum
-        vg = sum(c * a["v"] for c, a in zip(EST_ONLINE[0], row, strict=True)) + EST_ONLINE[1]
         y_c = team(G[b]) + disc[b] * mask * vg_next
         if case["fit"] == "action":  # the agents' advantages, masked by their own termination
             y_c += disc[b] * team([alive[b][i] * a["adv_next"] for i, a in enumerate(row)])
@@ -71,6 +73,7 @@ def _gdq(stub_qnet, linear_mixer, D: int, case: dict) -> GDQLoss:
         next_value_from=case["next_value_from"],
         estimator_target=case["estimator_target"],
         estimator_fit=case["fit"],
+        estimator_baseline=case["baseline"],
         global_value_weight=case["w"],
         team_reward=case["team"],
         global_termination=case["termination"],
@@ -105,6 +108,7 @@ BASE = dict(
     priority="mean",
     branch="each",
     fit="state",
+    baseline=False,
     terminated=None,
     steps=None,
     weight=None,
@@ -159,6 +163,18 @@ CASES = {
         loss_function="smooth_l1",
         weight=[1.0, 0.3, 0.6],
     ),
+    "D2-baseline-terminal-n3": dict(
+        D=2, terminated=SOME_TERMINAL, steps=[[3], [1], [3]], baseline=True
+    ),
+    "D2-baseline-half-fit-action-all-PER": dict(
+        D=2,
+        terminated=ALL_TERMINAL,
+        baseline=True,
+        w=0.5,
+        fit="action",
+        termination="all",
+        weight=[0.2, 1.0, 0.5],
+    ),
 }
 
 
@@ -193,12 +209,17 @@ PER_AGENT_ONLINE = ([[1.0, -0.5], [0.25, 2.0]], [0.3, -0.2])  # V_G,i = sum_j W_
 PER_AGENT_TARGET = ([[0.7, 0.2], [-0.4, 0.9]], [-0.1, 0.05])
 
 
-@pytest.mark.parametrize("w, fit", [(1.0, "state"), (0.5, "state"), (0.5, "action")])
-def test_per_agent_estimator_matches_hand_computation(w, fit, stub_qnet, make_batch, hand):
-    """One V_G,i per agent: y_i = G_i + g^n (1-t_i)(w V_G,i' + (1-w) V_i' + Ã_i'),
-    y_c,i = G_i + g^n (1-t_i) V_G,i' fitted by V_G,i (``fit="state"``), or
-    y_c,i = G_i + g^n (1-t_i)(V_G,i' + Ã_i') by V_G,i + Ã_i(s, a) (``"action"``);
-    team_reward and global_termination play no part."""
+@pytest.mark.parametrize(
+    "w, fit, baseline",
+    [(1.0, "state", False), (0.5, "state", False), (0.5, "action", False), (0.5, "action", True)],
+)
+def test_per_agent_estimator_matches_hand_computation(
+    w, fit, baseline, stub_qnet, make_batch, hand
+):
+    """One V_G,i per agent: y_i = G_i + g^n (1-t_i)(w V_G,i' + (1-w) V_i' + Ã_i'), less
+    w (V_G,i - V_i) with ``baseline``; y_c,i = G_i + g^n (1-t_i) V_G,i' fitted by V_G,i
+    (``fit="state"``), or y_c,i = G_i + g^n (1-t_i)(V_G,i' + Ã_i') by V_G,i + Ã_i(s, a)
+    (``"action"``); team_reward and global_termination play no part."""
     D = 2
     steps, weight = torch.tensor([[3], [1], [2]]), torch.tensor([0.2, 1.0, 0.5])
     data = make_batch(B, N, D, K, terminated=SOME_TERMINAL, steps=steps, weight=weight, seed=4)
@@ -211,6 +232,7 @@ def test_per_agent_estimator_matches_hand_computation(w, fit, stub_qnet, make_ba
         team_reward="sum",  # ignored with one value per agent
         global_termination="none",
         estimator_fit=fit,
+        estimator_baseline=baseline,
     )
     for params, (W, bias) in (
         (loss.global_value_network_params, PER_AGENT_ONLINE),
@@ -239,8 +261,10 @@ def test_per_agent_estimator_matches_hand_computation(w, fit, stub_qnet, make_ba
             y = G[b][i] + disc[b] * alive[b][i] * (
                 w * vg_next + (1 - w) * a["v_next"] + a["adv_next"]
             )
-            per_agent += [(y - q) ** 2 for q in a["q"]]
             fitted = lin(*PER_AGENT_ONLINE, v_now, i)
+            if baseline:
+                y -= w * (fitted - a["v"])
+            per_agent += [(y - q) ** 2 for q in a["q"]]
             y_c = G[b][i] + disc[b] * alive[b][i] * vg_next
             if fit == "action":
                 fitted += sum(a["q"]) / D - a["v"]

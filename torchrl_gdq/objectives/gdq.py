@@ -48,7 +48,11 @@ class GDQLoss(BranchingQLossBase):
       to ``G_i + gamma^n (1 - term_i) (V_G,i' + mean_d Ã_i^d(s', a*_d))``, the agent target
       at ``w = 1``; the joint ``V_G + R_i[mean_d Ã_i^d(s, a_d)]`` to
       ``R + gamma^n (M V_G' + R_i[(1 - term_i) mean_d Ã_i^d(s', a*_d)])``, ``R_i`` the mean
-      (or sum) over agents.
+      (or sum) over agents;
+    - with ``estimator_baseline=True``, ``y_i - w (V_G,i(v) - V_i(s))`` replaces ``y_i``
+      (``V_G(v)`` for a joint estimator; online, no gradient): the agent then regresses its own
+      ``V_i(s)`` plus the estimator's TD error, so the part of its return that the other agents'
+      state at ``s`` predicts is taken out of the target instead of being bootstrapped on.
 
     ``loss_agents`` sends no gradient into the estimator and ``loss_global`` none into the
     agents, so their sum can be minimised with one optimiser. The priority
@@ -81,6 +85,11 @@ class GDQLoss(BranchingQLossBase):
             agents' value of their action, ``V_G + Ã(s, a)``, to the agents' own kind of target
             (``V_G' + Ã(s', a*)`` bootstrapped; the formulas above), so that ``V_G,i = V_i`` at
             the agents' fixed point. Defaults to ``"state"``.
+        estimator_baseline: subtract the estimator's offset at ``s``, ``w (V_G(v) - V_i(s))``,
+            from every agent target. A decentralised ``Q_i(s_i, a)`` cannot predict the other
+            agents' part of ``V_G'``; bootstrapping on it adds their noise to the target
+            (``docs/gdq-stability.md`` section 21). The offset at ``s`` cancels the part that
+            the others' state at ``s`` already determined. Defaults to ``False`` (the paper).
         global_value_weight: ``w`` in ``V_part``; ``1.0`` is the paper. Defaults to ``1.0``.
         team_reward: ``"mean"`` or ``"sum"`` of the ``G_i`` for ``R``. Defaults to ``"mean"``.
         global_termination: ``M`` in the estimator target: ``"survival"`` =
@@ -151,6 +160,7 @@ class GDQLoss(BranchingQLossBase):
         next_value_from: Literal["target", "online"] | None = None,
         estimator_target: bool = True,
         estimator_fit: Literal["state", "action"] = "state",
+        estimator_baseline: bool = False,
         global_value_weight: float = 1.0,
         team_reward: Literal["mean", "sum"] = "mean",
         global_termination: Literal["survival", "all", "none"] = "survival",
@@ -189,6 +199,7 @@ class GDQLoss(BranchingQLossBase):
         self.next_value_from = next_value_from
         self.estimator_target = bool(estimator_target)
         self.estimator_fit = estimator_fit
+        self.estimator_baseline = bool(estimator_baseline)
         self.global_value_weight = float(global_value_weight)
         self.team_reward = team_reward
         self.global_termination = global_termination
@@ -229,6 +240,7 @@ class GDQLoss(BranchingQLossBase):
         )
         chosen = self._regressed(chosen_action_value(action_value, tr.action))  # [*B, N, D or 1]
         nxt = self._next_values(tensordict, tr.action)
+        global_value = self._global_value(value.detach(), self.global_value_network_params)
         with torch.no_grad():
             next_value = (
                 nxt.state_value if self.next_value_from == "target" else nxt.state_value_online
@@ -239,6 +251,9 @@ class GDQLoss(BranchingQLossBase):
             v_g = next_global if per_agent else next_global.unsqueeze(-2)  # [*B, N or 1, 1]
             value_part = w * v_g + (1.0 - w) * next_value
             agent_target = self._agent_target(tr, value_part + nxt.advantage)  # [*B, N, 1]
+            if self.estimator_baseline:  # the estimator's offset at s, V_G,i(v) - V_i(s)
+                offset = (global_value if per_agent else global_value.unsqueeze(-2)) - value
+                agent_target = agent_target - w * offset
             action_fit = self.estimator_fit == "action"
             if per_agent:
                 bootstrap = next_global + nxt.advantage if action_fit else next_global
@@ -249,7 +264,6 @@ class GDQLoss(BranchingQLossBase):
                     masked = tr.nonterminal * nxt.advantage
                     bootstrap = bootstrap + team_reduce(masked, self.team_reward)
                 global_target = team_reduce(tr.reward, self.team_reward) + tr.discount * bootstrap
-        global_value = self._global_value(value.detach(), self.global_value_network_params)
         fitted = global_value
         if action_fit:  # the agents' value of the replayed action, through the estimator
             taken = centred_advantage(advantage.detach(), tr.action)  # [*B, N, 1]

@@ -283,6 +283,7 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
             next_value_from=None if a.next_value_from == "auto" else a.next_value_from,
             estimator_target=a.estimator_target,
             estimator_fit=a.estimator_fit,
+            estimator_baseline=a.estimator_baseline,
             branch_loss=a.branch_loss,
             **common,
         )

@@ -115,6 +115,9 @@ class AlgoConfig:
     # what the estimator fits: V_G to R + gamma^n V_G' (state, the paper), or V_G + Ã(s, a) to the
     # robots' kind of target R + gamma^n (V_G' + Ã(s', a*)) (action; docs/gdq-stability.md s. 20)
     estimator_fit: Literal["state", "action"] = "state"
+    # subtract the estimator's offset at s, w (V_G,i - V_i), from each robot target: the robot
+    # regresses V_i(s) plus the estimator's TD error (docs/gdq-stability.md section 21)
+    estimator_baseline: bool = False
     team_reward: Literal["mean", "sum"] = "mean"
     global_termination: Literal["survival", "all", "none"] = "survival"
     # QMIX / VDN bootstrap mask; auto: survival for QMIX (its hypernetwork bias carried crashed
@@ -527,6 +530,7 @@ ADDED_KEYS: dict[str, dict[str, Any]] = {
         "estimator_others_only": False,
         "estimator_target": True,
         "estimator_fit": "state",
+        "estimator_baseline": False,
         "branch_loss": "each",
         "estimator_num_cells": [64, 64],
     },
