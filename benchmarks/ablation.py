@@ -295,7 +295,7 @@ def _at(
     training, or env steps with ``x="frames"``); nan if the run ended earlier."""
     if not curve or curve[-1][x] < when * 0.98:
         return math.nan
-    before = [r[key] for r in curve if r[x] <= when and math.isfinite(r[key])]
+    before = [r[key] for r in curve if r[x] <= when and math.isfinite(r.get(key, math.nan))]
     return before[-1] if before else math.nan
 
 

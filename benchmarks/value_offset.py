@@ -1,10 +1,11 @@
-"""The robots' state values and GDQ's estimator offset ``V_G,i - V_i`` over training, per row.
+"""The robots' state values, GDQ's estimator offset ``V_G,i - V_i`` and the robots' |TD|, per row.
 
 Reads the run folders of ``benchmarks/ablation.py`` (no training): the replayed states' mean
-``V_i`` (``loss/agent_value_mean``) and, for GDQ, ``V_G,i - V_i`` on the same states
-(``loss/global_value_mean`` minus it) at fixed env steps, mean ± std over seeds, and plots
-both against env steps. A negative offset lowers every robot target that bootstraps on
-``V_G'`` (``docs/gdq-stability.md`` section 20).
+``V_i`` (``loss/agent_value_mean``), for GDQ ``V_G,i - V_i`` on the same states
+(``loss/global_value_mean`` minus it), and the robots' mean |TD| (``loss/agent_td_abs_mean``)
+at fixed env steps, mean ± std over seeds, and plots the three against env steps. A negative
+offset lowers every robot target that bootstraps on ``V_G'`` (``docs/gdq-stability.md``
+section 20); a larger |TD| than IQL's at the same env steps is a noisier target (section 21).
 
     python benchmarks/value_offset.py --results runs/ablation15-epyc --robots 4 \\
         --rows others-only-linear-mean-geodesic fit-action iql-mean-geodesic \\
@@ -26,7 +27,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from ablation import ROWS, _at, _curve, finished_runs, pm  # noqa: E402
 
-VALUE, GLOBAL = "loss/agent_value_mean", "loss/global_value_mean"
+VALUE, GLOBAL, TD = "loss/agent_value_mean", "loss/global_value_mean", "loss/agent_td_abs_mean"
 
 
 def offset_curve(run: Path, slug: str) -> list[dict[str, float]]:
@@ -40,19 +41,21 @@ def offset_curve(run: Path, slug: str) -> list[dict[str, float]]:
 
 
 def row_values(runs: list[Path], slug: str, frame_marks: list[float]) -> dict[str, list[float]]:
-    """``{"V@m": [per seed], "offset@m": [per seed]}`` at each env-step mark ``m``."""
+    """``{"V@m", "offset@m", "td@m": [per seed]}`` at each env-step mark ``m``."""
     curves = [offset_curve(r, slug) for r in runs]
     out: dict[str, list[float]] = {}
     for m in frame_marks:
         out[f"V@{m:g}"] = [_at(c, m, "frames", VALUE) for c in curves]
         out[f"offset@{m:g}"] = [_at(c, m, "frames", "offset") for c in curves]
+        out[f"td@{m:g}"] = [_at(c, m, "frames", TD) for c in curves]
     return out
 
 
 def table(results: Path, slugs: list[str], n: int, frame_marks: list[float], seeds) -> str:
-    """One markdown row per row slug: seeds, then ``V_i`` and ``V_G - V_i`` at each mark."""
+    """One markdown row per row slug: seeds, then ``V_i``, ``V_G - V_i`` and |TD| at each mark."""
     marks = [f"{m / 1000:g}k" for m in frame_marks]
     head = ["row", "seeds", *[f"V_i at {m}" for m in marks], *[f"V_G - V_i at {m}" for m in marks]]
+    head += [f"robots' mean abs TD at {m}" for m in marks]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for slug in slugs:
         runs = finished_runs(results, slug, n, seeds)
@@ -62,13 +65,14 @@ def table(results: Path, slugs: list[str], n: int, frame_marks: list[float], see
         cells = [ROWS[slug][0], str(len(runs))]
         cells += [pm(values[f"V@{m:g}"], 2) for m in frame_marks]
         cells += [pm(values[f"offset@{m:g}"], 3) for m in frame_marks]
+        cells += [pm(values[f"td@{m:g}"], 3) for m in frame_marks]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 def plot(results: Path, slugs: list[str], n: int, seeds, path: Path) -> None:
-    """``V_i`` and ``V_G - V_i`` against env steps, each row's mean over seeds (band: ± std)."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharex=True)
+    """``V_i``, ``V_G - V_i`` and |TD| against env steps, each row's mean over seeds (± std)."""
+    fig, axes = plt.subplots(1, 3, figsize=(15, 3.8), sharex=True)
     for slug in slugs:
         curves = [offset_curve(r, slug) for r in finished_runs(results, slug, n, seeds)]
         if not curves:
@@ -76,9 +80,12 @@ def plot(results: Path, slugs: list[str], n: int, seeds, path: Path) -> None:
         end = min(c[-1]["frames"] for c in curves)
         grid = np.linspace(0.0, end, 200)
         label = textwrap.fill(f"{ROWS[slug][0]} ({len(curves)} seeds)", 50)
-        for ax, key in zip(axes, (VALUE, "offset"), strict=True):
+        for ax, key in zip(axes, (VALUE, "offset", TD), strict=True):
             ys = np.array(
-                [np.interp(grid, [r["frames"] for r in c], [r[key] for r in c]) for c in curves]
+                [
+                    np.interp(grid, [r["frames"] for r in c], [r.get(key, np.nan) for r in c])
+                    for c in curves
+                ]  # fmt: skip
             )
             if not np.isfinite(ys).any():
                 continue
@@ -87,11 +94,12 @@ def plot(results: Path, slugs: list[str], n: int, seeds, path: Path) -> None:
     axes[0].set_ylabel("mean V_i of the replayed states")
     axes[1].set_ylabel("V_G,i - V_i on the same states")
     axes[1].axhline(0.0, color="k", lw=0.8)
+    axes[2].set_ylabel("robots' mean |TD| on the same states")
     for ax in axes:
         ax.set_xlabel("env steps (all envs)")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
-    fig.suptitle(f"N = {n}: the robots' values and the estimator's offset")
+    fig.suptitle(f"N = {n}: the robots' values, the estimator's offset and the robots' |TD|")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)

@@ -224,14 +224,16 @@ def test_report_without_finished_runs_names_the_folder(tmp_path, capsys, script)
     assert not (tmp_path / "table.md").exists() and not (tmp_path / "learning_speed.md").exists()
 
 
-def _value_run(folder: Path, rows: list[tuple[float, float, float | None]]) -> None:
-    """rows: (frames, V_i mean, V_G mean or None) as the trainer logs them (IQL: no V_G)."""
+def _value_run(folder: Path, rows: list[tuple], td: bool = False) -> None:
+    """rows: (frames, V_i mean, V_G mean or None) as the trainer logs them (IQL: no V_G);
+    with ``td``, the robots' mean |TD| is V_i / 10 (runs saved before it was logged lack it)."""
     folder.mkdir(parents=True)
     with (folder / "metrics.csv").open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["frames", "time_s", "loss/agent_value_mean", "loss/global_value_mean"])
+        td_col = ["loss/agent_td_abs_mean"] if td else []
+        w.writerow(["frames", "time_s", "loss/agent_value_mean", "loss/global_value_mean", *td_col])
         for fr, v, vg in rows:
-            w.writerow([fr, fr / 1000, v, "" if vg is None else vg])
+            w.writerow([fr, fr / 1000, v, "" if vg is None else vg, *([v / 10] if td else [])])
     (folder / "result.json").write_text("{}")
 
 
@@ -241,13 +243,14 @@ def test_value_offset_reads_v_and_the_estimators_offset(tmp_path, capsys):
     for seed, (v, vg) in enumerate([(2.0, 1.8), (3.0, 3.0)]):
         rows = [(1e4, 0.5, 0.5), (5e4, v, vg), (9e4, 9.0, 9.0)]
         _value_run(tmp_path / "defaults" / f"gdq-n4-s{seed}", rows)
-    _value_run(tmp_path / "iql" / "iql-n4-s0", [(1e4, 0.4, None), (5e4, 2.6, None)])
+    _value_run(tmp_path / "iql" / "iql-n4-s0", [(1e4, 0.4, None), (5e4, 2.6, None)], td=True)
     _value_run(tmp_path / "vdn" / "vdn-n4-s0", [(1e4, 0.4, 0.9), (5e4, 2.6, 5.3)])  # Q_tot
     md = value_offset.table(tmp_path, ["defaults", "iql", "vdn"], 4, [5e4, 1e5], None)
     assert f"| {ablation.ROWS['vdn'][0]} | 1 | 2.60 | - | - | - |" in md
     # V at 50k: 2.0 and 3.0; offset -0.2 and 0; at 100k every run has ended: "-"
     assert f"| {ablation.ROWS['defaults'][0]} | 2 | 2.50 ± 0.71 | - | -0.100 ± 0.141 | - |" in md
-    assert f"| {ablation.ROWS['iql'][0]} | 1 | 2.60 | - | - | - |" in md
+    assert f"| {ablation.ROWS['iql'][0]} | 1 | 2.60 | - | - | - | 0.260 | - |" in md  # |TD|
+    assert "| -0.100 ± 0.141 | - | - | - |" in md  # no |TD| logged: "-"
     assert value_offset.main(["--results", str(tmp_path), "--rows", "defaults", "iql"]) == 0
     assert (tmp_path / "value-offset-n4.png").stat().st_size > 1000
     assert value_offset.main(["--results", str(tmp_path), "--rows", "iql", "--robots", "2"]) == 1
