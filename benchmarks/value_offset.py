@@ -96,6 +96,7 @@ def plot(results: Path, slugs: list[str], n: int, seeds, path: Path) -> None:
     axes[1].axhline(0.0, color="k", lw=0.8)
     axes[2].set_ylabel("robots' mean |TD| on the same states")
     for ax in axes:
+        ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1e3:g}k")
         ax.set_xlabel("env steps (all envs)")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
