@@ -85,7 +85,7 @@ def plot(results: Path, slugs: list[str], n: int, seeds, path: Path) -> None:
                 [
                     np.interp(grid, [r["frames"] for r in c], [r.get(key, np.nan) for r in c])
                     for c in curves
-                ]  # fmt: skip
+                ]
             )
             if not np.isfinite(ys).any():
                 continue
