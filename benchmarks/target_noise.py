@@ -2,9 +2,9 @@
 
 A robot's Q-network reads its own observation only, so the best bootstrap it can use is a
 function of its own next observation: IQL's ``V_i(s')``. GDQ's ``V_G,i' = f_c'(V_1' .. V_N')``
-adds what the other robots' values say; in expectation over the others' states (given the
-robot's own) it is the same, but each sample carries their part as noise. The baseline
-(``GDQLoss(estimator_baseline=True)``) subtracts the estimator's offset at ``s``.
+adds what the other robots' values say, which the robot's own observation cannot predict:
+for its regression, that part can be noise. The baseline (``GDQLoss(estimator_baseline=True)``)
+subtracts the estimator's offset at ``s`` (``docs/gdq-stability.md`` section 21).
 
 For each saved GDQ run this loads the trained networks, collects fresh n-step transitions with
 the run's own exploration (its final epsilon), and evaluates the robots' TD errors
