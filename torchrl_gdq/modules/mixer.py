@@ -129,15 +129,16 @@ class GlobalValueMixer(Mixer):
         The argument keeps torchrl's ``Mixer.mix`` name; here it holds the ``V_i`` (``state`` is
         unused).
         """
-        v = chosen_action_value.squeeze(-1)  # [*B, N]
-        if self.equivariant:
-            others = (v.sum(-1, keepdim=True) - v) / (self.n_agents - 1)
-            features = (others,) if self.others_only else (v, others)
-            out = self.net(torch.stack(features, dim=-1)).squeeze(-1)  # [*B, N]
+        v = chosen_action_value  # [*B, N, 1]
+        if self.equivariant:  # one MLP over each robot's features [*B, N, 1 or 2]
+            others = (v.sum(-2, keepdim=True) - v) / (self.n_agents - 1)
+            out = self.net(others if self.others_only else torch.cat((v, others), dim=-1))
             if not self.per_agent:
-                out = out.mean(-1, keepdim=True)
+                out = out.mean(-2)  # [*B, 1]
         else:
-            out = self.net(v)
+            out = self.net(v.squeeze(-1))  # [*B, N or 1]
+            if self.per_agent:
+                out = out.unsqueeze(-1)
         if self.residual:
-            out = out + (v if self.per_agent else v.mean(-1, keepdim=True))
-        return out.unsqueeze(-1) if self.per_agent else out
+            out = out + (v if self.per_agent else v.mean(-2))
+        return out
