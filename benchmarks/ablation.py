@@ -573,6 +573,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--compare", nargs="+", default=[], metavar="ROW",
                    help="also each row against these rows (compare.md), on the --plateau mean "
                    "if given, else on the success at the last mark")  # fmt: skip
+    p.add_argument("--compare-at", type=float, metavar="STEPS",
+                   help="compare on the success at this many env steps instead (one of "
+                   "--frame-marks): equal experience, whatever the machine's speed")  # fmt: skip
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--results", default="runs/ablation")
     p.add_argument("--set", nargs="*", default=[], help="overrides for every row (key=value)")
@@ -582,6 +585,8 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [r for r in [*args.rows, *args.compare] if r not in ROWS]
     if unknown:
         p.error(f"unknown rows {unknown}: expected some of {list(ROWS)}")
+    if args.compare_at is not None and args.compare_at not in args.frame_marks:
+        p.error(f"--compare-at {args.compare_at:g} is not one of --frame-marks {args.frame_marks}")
     if args.list:
         for slug, (label, algo, overrides) in ROWS.items():
             print(f"{slug:16s} {algo:5s} {' '.join(overrides) or '(defaults)':48s} {label}")
@@ -604,7 +609,10 @@ def main(argv: list[str] | None = None) -> int:
     plot(results, shown, args.robots, results / "ablation.png", args.seeds)
     print(md)
     if args.compare:
-        if plateau:
+        if args.compare_at is not None:
+            metric = f"success@{args.compare_at / 1e3:g}k"
+            label = f"success % at {args.compare_at / 1e3:g}k env steps"
+        elif plateau:
             metric, label = (
                 "plateau",
                 f"mean success % over {plateau[0] / 60:g}-{plateau[1] / 60:g} min",

@@ -255,3 +255,20 @@ def test_value_offset_reads_v_and_the_estimators_offset(tmp_path, capsys):
     assert (tmp_path / "value-offset-n4.png").stat().st_size > 1000
     assert value_offset.main(["--results", str(tmp_path), "--rows", "iql", "--robots", "2"]) == 1
     assert "no finished runs of ['iql'] at N=2" in capsys.readouterr().err
+
+
+def test_report_compares_at_equal_env_steps(tmp_path, capsys):
+    for seed, (gdq, iql) in enumerate([(80.0, 84.0), (82.0, 88.0)]):
+        rows = [(300, 3e4, gdq, 5.0), (600, 6e4, 90.0, 5.0)]
+        _fake_run(tmp_path / "defaults" / f"gdq-n4-s{seed}", rows, UNSEEN)
+        _fake_run(tmp_path / "iql" / f"iql-n4-s{seed}", [(300, 3e4, iql, 5.0), *rows[1:]], UNSEEN)
+    argv = ["--report-only", "--rows", "defaults", "--compare", "iql", "--robots", "4"]
+    argv += ["--marks", "600", "--frame-marks", "30000", "--results", str(tmp_path)]
+    ablation.main([*argv, "--compare-at", "30000"])
+    versus = (tmp_path / "compare.md").read_text()
+    assert versus.startswith("On the success % at 30k env steps:")
+    assert "| 4 | 2 / 2 | 81.0 ± 1.4 | 86.0 ± 2.8 | -5.0 [" in versus  # not the 90 at 600 s
+    assert "-5.0 [-6.0, -4.0] (2) |" in versus  # the pairs: -4 and -6
+    with pytest.raises(SystemExit):
+        ablation.main([*argv, "--compare-at", "50000"])
+    assert "--compare-at 50000 is not one of --frame-marks [30000.0]" in capsys.readouterr().err
