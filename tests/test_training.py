@@ -142,6 +142,26 @@ def test_resume_is_bit_exact(tmp_path):
     assert sample_a == sample_b
 
 
+def test_gdq_without_its_estimator_share_trains_exactly_as_iql(tmp_path):
+    """GDQ at w = 0 bootstraps on V_i' alone, IQL's target. The estimator's weights come from a
+    forked RNG, so the two runs of one seed draw the same exploration and replay: the robots'
+    weights, TD errors and priorities end identical. At w = 1 they differ from the first update
+    that moves the estimator, so what separates GDQ from IQL is only V_G,i' - V_i'."""
+
+    def robots(*extra):
+        trainer = Trainer(_cfg(*NAV, "algo.branch_loss=mean", *extra), tmp_path / str(len(extra)))
+        trainer.train()
+        tree = trainer.buffer.sampler._sum_tree.query(0, len(trainer.buffer))
+        return list(trainer.loss_module.agent_network_params.values(True, True)), tree
+
+    iql, iql_tree = robots("algo=iql")
+    gdq0, gdq0_tree = robots("algo=gdq", "algo.global_value_weight=0")
+    gdq1, _ = robots("algo=gdq", "algo.global_value_weight=1", "algo.estimator_fit=state")
+    assert all(torch.equal(a, b) for a, b in zip(iql, gdq0, strict=True))
+    assert iql_tree == gdq0_tree
+    assert not all(torch.equal(a, b) for a, b in zip(iql, gdq1, strict=True))
+
+
 def test_nonfinite_loss_stops_with_a_checkpoint(tmp_path, monkeypatch):
     cfg = _cfg(*COOP, "algo=gdq")
     trainer = Trainer(cfg, tmp_path)

@@ -21,7 +21,7 @@ from torchrl.data import (
 from torchrl.data.replay_buffers.samplers import RandomSampler
 from torchrl.envs import EnvBase
 from torchrl.modules.models.multiagent import QMixer, VDNMixer
-from torchrl.objectives import HardUpdate, SoftUpdate
+from torchrl.objectives import HardUpdate, LossModule, SoftUpdate
 
 from torchrl_gdq.modules import (
     BranchEGreedyModule,
@@ -258,6 +258,23 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
         >>> type(make_loss(qmix_cfg, make_qnet(qmix_cfg, env), env)[0]).__name__
         'BranchingMixerDQNLoss'
     """
+    # The estimator's and mixer's initial weights are drawn from a forked RNG, so that a seed's
+    # robot networks, exploration and replay draw the same numbers whatever the algorithm:
+    # paired runs of one seed then differ only by what the algorithm does with them.
+    with torch.random.fork_rng():
+        loss = _make_loss_module(cfg, qnet, env)
+    a = cfg.algo
+    if not any(name.startswith("target_") for name, _ in loss.named_children()):
+        updater = None
+    elif a.target_update == "soft":
+        updater = SoftUpdate(loss, tau=a.tau)
+    else:
+        updater = HardUpdate(loss, value_network_update_interval=a.hard_update_interval)
+    return loss, updater
+
+
+def _make_loss_module(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase) -> LossModule:
+    """The loss module of ``cfg.algo.name`` (see :func:`make_loss`)."""
     a = cfg.algo
     common = dict(gamma=a.gamma, loss_function=a.loss_function, agent_target=a.agent_target)
     if a.name == "gdq":
@@ -274,7 +291,7 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
             in_keys=[(GROUP, "state_value")],
             out_keys=["state_value"],
         )
-        loss = GDQLoss(
+        return GDQLoss(
             qnet,
             mixer,
             global_value_weight=a.global_value_weight,
@@ -287,33 +304,25 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
             branch_loss=a.branch_loss,
             **common,
         )
-    elif a.name == "iql":
-        loss = BranchingDQNLoss(qnet, branch_loss=a.branch_loss, **common)
+    if a.name == "iql":
+        return BranchingDQNLoss(qnet, branch_loss=a.branch_loss, **common)
+    if a.name == "vdn":
+        mixer_net = VDNMixer(n_agents=cfg.env.n_robots, device=cfg.device)
+        in_keys = [(GROUP, "chosen_action_value")]
     else:
-        if a.name == "vdn":
-            mixer_net = VDNMixer(n_agents=cfg.env.n_robots, device=cfg.device)
-            in_keys = [(GROUP, "chosen_action_value")]
-        else:
-            state_shape = env.full_observation_spec["state"].shape[-1:]
-            mixer_net = QMixer(
-                state_shape=state_shape,
-                mixing_embed_dim=a.mixing_embed_dim,
-                n_agents=cfg.env.n_robots,
-                device=cfg.device,
-            )
-            in_keys = [(GROUP, "chosen_action_value"), "state"]
-        mixer = TensorDictModule(mixer_net, in_keys=in_keys, out_keys=["chosen_action_value"])
-        termination = a.mixer_termination
-        if termination == "auto":
-            termination = "survival" if a.name == "qmix" else "agents"
-        loss = BranchingMixerDQNLoss(qnet, mixer, termination=termination, **common)
-    if not any(name.startswith("target_") for name, _ in loss.named_children()):
-        updater = None
-    elif a.target_update == "soft":
-        updater = SoftUpdate(loss, tau=a.tau)
-    else:
-        updater = HardUpdate(loss, value_network_update_interval=a.hard_update_interval)
-    return loss, updater
+        state_shape = env.full_observation_spec["state"].shape[-1:]
+        mixer_net = QMixer(
+            state_shape=state_shape,
+            mixing_embed_dim=a.mixing_embed_dim,
+            n_agents=cfg.env.n_robots,
+            device=cfg.device,
+        )
+        in_keys = [(GROUP, "chosen_action_value"), "state"]
+    mixer = TensorDictModule(mixer_net, in_keys=in_keys, out_keys=["chosen_action_value"])
+    termination = a.mixer_termination
+    if termination == "auto":
+        termination = "survival" if a.name == "qmix" else "agents"
+    return BranchingMixerDQNLoss(qnet, mixer, termination=termination, **common)
 
 
 def make_replay(cfg: TrainConfig, generator: torch.Generator):
