@@ -1,10 +1,12 @@
 """GDQ stability ablation: each row flips one switch of GDQ's defaults (or is a baseline).
 
 The row ``defaults`` is GDQ with today's defaults; ``others-only-linear-mean-geodesic`` is the
-same config, and ``iql-mean-geodesic``, ``vdn-geodesic`` and ``qmix-geodesic`` are the baselines
-with the same defaults. Every other row was made, before session 12, as a flip of the paper's
-reading (the row ``paper``: an MLP estimator over all V_j, progress in a straight line, every
-branch fitted), so it starts from ``PAPER`` and keeps its meaning and its runs' configs.
+same config with the paper's estimator fit (the defaults from session 12 to 17), ``fit-action``
+is the same config as ``defaults``, and ``iql-mean-geodesic``, ``vdn-geodesic`` and
+``qmix-geodesic`` are the baselines with the same defaults. Every other row was made, before
+session 12, as a flip of the paper's reading (the row ``paper``: an MLP estimator over all V_j,
+progress in a straight line, every branch fitted), so it starts from ``PAPER`` and keeps its
+meaning and its runs' configs.
 
 Every row x robot count x seed is a resumable sweep run (``torchrl_gdq.bench.sweep``) trained for
 a wall-clock budget on the `train` map and evaluated greedily on the unseen `test` map. The table
@@ -22,6 +24,8 @@ bootstrap CIs over the seeds, and the paired difference over the seeds both rows
     python benchmarks/ablation.py --report-only --seeds 0 1 2 3 4   # of these seeds only
     python benchmarks/ablation.py --report-only --rows geodesic --compare iql-geodesic \
         vdn-geodesic --plateau 300 900             # GDQ against IQL and VDN, 5-15 min means
+    python benchmarks/ablation.py --report-only --rows fit-action --compare iql-mean-geodesic \
+        --plateau-steps 300000 700000              # ... at equal experience: 300k-700k steps
 
 Runs go two at a time (one torch thread each); rerunning the same command skips finished runs
 and continues killed ones from their last checkpoint.
@@ -53,10 +57,11 @@ OTHERS_ONLY = [
 ]
 BRANCH_MEAN = "algo.branch_loss=mean"  # fit mean_d Q_i^d(s, a_d), not every branch, to y_i
 # GDQ's defaults until session 12, the paper's reading: an MLP estimator over all V_j, the
-# progress reward in a straight line, every branch fitted to y_i
+# progress reward in a straight line, every branch fitted to y_i, V_G,i fitted to G_i + V_G,i'
 PAPER = [
     "env.progress=euclidean",
     "algo.branch_loss=each",
+    "algo.estimator_fit=state",
     *(f"{key}={json.dumps(value)}" for key, value in PAPER_ESTIMATOR.items()),
 ]
 REACH = (80, 90, 95)  # success thresholds whose first passage is timed (the issue's goals)
@@ -218,9 +223,13 @@ _FLIPS_OF_PAPER: dict[str, tuple[str, str, list[str]]] = {
     "no-clip": ("GDQ, no gradient clipping", "gdq", ["optim.grad_clip=0"]),
     "cosine-lr": ("GDQ, cosine learning-rate decay", "gdq", ["optim.lr_schedule=cosine"]),
 }
+# rows whose switch has since become a default, kept for their runs and the commands that cite
+# them: each is the same config as ``defaults`` (``fit-action``: session 18)
+FORMER_FLIPS = {"fit-action"}
 ROWS: dict[str, tuple[str, str, list[str]]] = {
     "defaults": (
-        "GDQ, chosen defaults (V_G,i = V_i + a linear map of the others' mean V_j)",
+        "GDQ, chosen defaults (V_G,i = V_i + a linear map of the others' mean V_j; V_G,i + "
+        "Ã_i(s, a) fitted to the robots' kind of target)",
         "gdq",
         [],
     ),
@@ -229,24 +238,35 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
         "gdq",
         ["algo.estimator_fit=action"],
     ),
-    "shared": ("GDQ, chosen defaults, half of each reward shared", "gdq", [SHARED]),
+    "w0": (
+        "GDQ, chosen defaults, w = 0: the robots bootstrap on V_i' alone (IQL's target, GDQ's "
+        "code and compute)",
+        "gdq",
+        ["algo.global_value_weight=0"],
+    ),
+    "shared": (
+        "GDQ, chosen defaults of sessions 12-17 (the paper's estimator fit), half of each reward "
+        "shared",
+        "gdq",
+        [SHARED, "algo.estimator_fit=state"],
+    ),
     "fit-action-shared": (
         "GDQ, chosen defaults, half of each reward shared, V_G,i + Ã_i(s, a) fitted to the "
         "robots' kind of target",
         "gdq",
-        [SHARED, "algo.estimator_fit=action"],
+        [SHARED],
     ),
     "baseline": (
         "GDQ, chosen defaults, the action fit, the estimator's offset at s subtracted from each "
         "robot target",
         "gdq",
-        ["algo.estimator_fit=action", "algo.estimator_baseline=true"],
+        ["algo.estimator_baseline=true"],
     ),
     "baseline-shared": (
         "GDQ, chosen defaults, half of each reward shared, the action fit, the estimator's "
         "offset at s subtracted from each robot target",
         "gdq",
-        [SHARED, "algo.estimator_fit=action", "algo.estimator_baseline=true"],
+        [SHARED, "algo.estimator_baseline=true"],
     ),
     **{
         slug: (label, algo, [*PAPER, *overrides])
@@ -299,13 +319,16 @@ def _at(
     return before[-1] if before else math.nan
 
 
-def _mean_between(curve: list[dict[str, float]], start: float, end: float) -> float:
-    """The mean logged training success over ``start``-``end`` s of training: a plateau's level
-    with less of one 100-epoch window's noise; nan if the run ended before ``end``."""
-    if not curve or curve[-1]["time_s"] < end * 0.98:
+def _mean_between(
+    curve: list[dict[str, float]], start: float, end: float, x: str = "time_s"
+) -> float:
+    """The mean logged training success over ``start``-``end`` s of training (env steps with
+    ``x="frames"``): a plateau's level with less of one 100-epoch window's noise; nan if the
+    run ended before ``end``."""
+    if not curve or curve[-1][x] < end * 0.98:
         return math.nan
     key = "train/success"
-    inside = [r[key] for r in curve if start <= r["time_s"] <= end and math.isfinite(r[key])]
+    inside = [r[key] for r in curve if start <= r[x] <= end and math.isfinite(r[key])]
     return statistics.mean(inside) if inside else math.nan
 
 
@@ -335,9 +358,11 @@ def _decline(curve: list[dict[str, float]], window: float) -> float:
 
 
 def summarise_run(run_dir: Path, marks: list[float], frame_marks=(),
-                  plateau: tuple[float, float] | None = None) -> dict[str, float]:  # fmt: skip
+                  plateau: tuple[float, float] | None = None,
+                  plateau_steps: tuple[float, float] | None = None) -> dict[str, float]:  # fmt: skip
     """One finished run: success at the time marks (s) and the frame marks (env steps: fair
-    when the machine's load varied), the mean success over the ``plateau`` window (s), first
+    when the machine's load varied), the mean success over the ``plateau`` window (s) and
+    over the ``plateau_steps`` window (env steps: equal experience, less noise), first
     time at 80 / 90 / 95 %, peak, final, drop (peak - final), decline (of the
     ``DECLINE_WINDOW_S`` means), final collisions, frames, and the unseen-map evaluation."""
     curve = _curve(run_dir)
@@ -349,6 +374,8 @@ def summarise_run(run_dir: Path, marks: list[float], frame_marks=(),
     out.update({f"success@{f / 1e3:g}k": _at(curve, f, "frames") for f in frame_marks})
     if plateau is not None:
         out["plateau"] = _mean_between(curve, *plateau)
+    if plateau_steps is not None:
+        out["plateau_steps"] = _mean_between(curve, *plateau_steps, x="frames")
     for threshold in REACH:
         out[f"t{threshold}_s"], out[f"frames{threshold}"] = _first_reach(curve, threshold)
     out.update(
@@ -379,7 +406,8 @@ def finished_runs(results: Path, slug: str, n: int, seeds: list[int] | None = No
 
 def collect(results: Path, slugs: list[str], robots: list[int], marks: list[float],
             frame_marks=(), plateau: tuple[float, float] | None = None,
-            seeds: list[int] | None = None):  # fmt: skip
+            seeds: list[int] | None = None,
+            plateau_steps: tuple[float, float] | None = None):  # fmt: skip
     """``{(row, N): [summary per finished seed]}`` from the run folders under ``results``
     (every seed's, or those of ``seeds``); each summary holds its ``"seed"``."""
     summaries: dict[tuple[str, int], list[dict[str, float]]] = {}
@@ -388,7 +416,10 @@ def collect(results: Path, slugs: list[str], robots: list[int], marks: list[floa
             runs = finished_runs(results, slug, n, seeds)
             if runs:
                 summaries[(slug, n)] = [
-                    {**summarise_run(r, marks, frame_marks, plateau), "seed": run_seed(r)}
+                    {
+                        **summarise_run(r, marks, frame_marks, plateau, plateau_steps),
+                        "seed": run_seed(r),
+                    }
                     for r in runs
                 ]
     return summaries
@@ -429,13 +460,17 @@ DECLINE_HEAD = f"decline of {DECLINE_WINDOW_S / 60:g}-min means"
 
 
 def table(summaries: dict[tuple[str, int], list[dict[str, float]]], marks: list[float],
-          frame_marks=(), plateau: tuple[float, float] | None = None) -> str:  # fmt: skip
+          frame_marks=(), plateau: tuple[float, float] | None = None,
+          plateau_steps: tuple[float, float] | None = None) -> str:  # fmt: skip
     """Markdown, one row per (row, N): mean ± std over seeds."""
     cols = [f"success@{m:g}s" for m in marks] + [f"success@{f / 1e3:g}k" for f in frame_marks]
     window = []
     if plateau is not None:
         cols.append("plateau")
-        window = [f"mean success % over {plateau[0] / 60:g}-{plateau[1] / 60:g} min"]
+        window.append(_plateau_label(plateau))
+    if plateau_steps is not None:
+        cols.append("plateau_steps")
+        window.append(_plateau_label(plateau_steps, "steps"))
     head = ["row", "N", "seeds", *[f"success % at {m / 60:g} min" for m in marks],
             *[f"success % at {f / 1e3:g}k steps" for f in frame_marks], *window, "peak %",
             "final %", "drop after peak", DECLINE_HEAD, "final coll. %", "frames (k)", "unseen success %",
@@ -450,6 +485,13 @@ def table(summaries: dict[tuple[str, int], list[dict[str, float]]], marks: list[
         cells += [pm([r[k] for r in runs]) for k in ("unseen_success", "unseen_collision")]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _plateau_label(window: tuple[float, float], unit: str = "min") -> str:
+    """``"mean success % over 5-15 min"`` (a window in s) or ``"... over 300k-600k steps"``."""
+    if unit == "min":
+        return f"mean success % over {window[0] / 60:g}-{window[1] / 60:g} min"
+    return f"mean success % over {window[0] / 1e3:g}k-{window[1] / 1e3:g}k steps"
 
 
 def compare(summaries: dict[tuple[str, int], list[dict[str, float]]], references: list[str],
@@ -570,9 +612,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frame-marks", nargs="*", type=float, default=[], help="env steps")
     p.add_argument("--plateau", nargs=2, type=float, metavar=("START", "END"),
                    help="also the mean success over START-END seconds of training")  # fmt: skip
+    p.add_argument("--plateau-steps", nargs=2, type=float, metavar=("START", "END"),
+                   help="also the mean success over START-END env steps (equal experience)")  # fmt: skip
     p.add_argument("--compare", nargs="+", default=[], metavar="ROW",
-                   help="also each row against these rows (compare.md), on the --plateau mean "
-                   "if given, else on the success at the last mark")  # fmt: skip
+                   help="also each row against these rows (compare.md), on the --plateau-steps "
+                   "mean if given, else the --plateau mean, else the success at the last mark")  # fmt: skip
     p.add_argument("--compare-at", type=float, metavar="STEPS",
                    help="compare on the success at this many env steps instead (one of "
                    "--frame-marks): equal experience, whatever the machine's speed")  # fmt: skip
@@ -595,13 +639,21 @@ def main(argv: list[str] | None = None) -> int:
     if not args.report_only:
         run_rows(args.rows, args.robots, args.seeds, args.budget, results, args.workers, args.set)
     plateau = tuple(args.plateau) if args.plateau else None
+    plateau_steps = tuple(args.plateau_steps) if args.plateau_steps else None
     shown = list(dict.fromkeys([*args.rows, *args.compare]))  # the references in the table too
     summaries = collect(
-        results, shown, args.robots, args.marks, args.frame_marks, plateau, args.seeds
+        results,
+        shown,
+        args.robots,
+        args.marks,
+        args.frame_marks,
+        plateau,
+        args.seeds,
+        plateau_steps,
     )
     if not summaries:
         p.error(f"no finished runs of rows {shown} at N = {args.robots} under {results}/")
-    md = table(summaries, args.marks, args.frame_marks, plateau)
+    md = table(summaries, args.marks, args.frame_marks, plateau, plateau_steps)
     (results / "table.md").write_text(md + "\n")
     (results / "summary.json").write_text(
         json.dumps({f"{s}-n{n}": v for (s, n), v in summaries.items()}, indent=1)
@@ -612,11 +664,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.compare_at is not None:
             metric = f"success@{args.compare_at / 1e3:g}k"
             label = f"success % at {args.compare_at / 1e3:g}k env steps"
+        elif plateau_steps:
+            metric, label = "plateau_steps", _plateau_label(plateau_steps, "steps")
         elif plateau:
-            metric, label = (
-                "plateau",
-                f"mean success % over {plateau[0] / 60:g}-{plateau[1] / 60:g} min",
-            )
+            metric, label = "plateau", _plateau_label(plateau)
         else:
             metric, label = (
                 f"success@{args.marks[-1]:g}s",

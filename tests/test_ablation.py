@@ -35,11 +35,15 @@ def test_every_row_is_a_valid_sweep_that_flips_its_switch(tmp_path, slug):
     for item in own:
         key, value = item.split("=")
         section, leaf = key.split(".")
+        if slug in ablation.FORMER_FLIPS:  # its switch is a default now
+            assert base[section][leaf] == _parse_value(value), f"{slug} is not the defaults"
+            continue
         assert base[section][leaf] != _parse_value(value), f"{slug} flips nothing: {item}"
 
 
 def test_the_paper_row_and_the_chosen_defaults():
-    """``paper`` holds the defaults until session 12; one older row is today's defaults."""
+    """``paper`` holds the defaults until session 12; ``fit-action`` is today's defaults, and
+    ``others-only-linear-mean-geodesic`` those of sessions 12-17 (the paper's estimator fit)."""
     defaults = config_to_dict(load_config())
     paper = config_to_dict(load_config(overrides=ablation.PAPER))
     assert paper["env"]["progress"] == "euclidean" and paper["algo"]["branch_loss"] == "each"
@@ -50,7 +54,11 @@ def test_the_paper_row_and_the_chosen_defaults():
         for slug, (_, algo, overrides) in ablation.ROWS.items()
         if algo == "gdq" and config_to_dict(load_config(overrides=overrides)) == defaults
     ]
-    assert same == ["defaults", "others-only-linear-mean-geodesic"]
+    assert same == ["defaults", "fit-action"]
+    state_fit = load_config(overrides=ablation.ROWS["others-only-linear-mean-geodesic"][2])
+    assert config_to_dict(load_config(overrides=["algo.estimator_fit=state"])) == config_to_dict(
+        state_fit
+    )
 
 
 def _fake_run(folder: Path, rows: list[tuple[float, float, float, float]], unseen: dict) -> None:
@@ -78,6 +86,10 @@ def test_summary_marks_peak_drop_and_first_reach(tmp_path):
     assert s["plateau"] == pytest.approx((85.0 + 92.0 + 70.0) / 3)  # the rows at 290-600 s
     late = ablation.summarise_run(tmp_path / "defaults" / "gdq-n2-s0", [300], plateau=(300, 900))
     assert math.isnan(late["plateau"])  # the run ended before the window did
+    steps = ablation.summarise_run(
+        tmp_path / "defaults" / "gdq-n2-s0", [300], plateau_steps=(3e4, 6e4)
+    )
+    assert steps["plateau_steps"] == pytest.approx((85.0 + 92.0 + 70.0) / 3)  # 30k-60k env steps
     assert s["success@300s"] == 85.0 and s["success@600s"] == 70.0
     assert s["success@31k"] == 85.0 and math.isnan(s["success@100k"])  # at 31k env steps
     assert math.isnan(s["success@900s"])  # the run ended before 15 minutes
@@ -272,3 +284,7 @@ def test_report_compares_at_equal_env_steps(tmp_path, capsys):
     with pytest.raises(SystemExit):
         ablation.main([*argv, "--compare-at", "50000"])
     assert "--compare-at 50000 is not one of --frame-marks [30000.0]" in capsys.readouterr().err
+    ablation.main([*argv, "--plateau-steps", "0", "60000"])  # the means over 0-60k env steps
+    versus = (tmp_path / "compare.md").read_text()
+    assert versus.startswith("On the mean success % over 0k-60k steps:")
+    assert "-2.5 [-3.0, -2.0] (2) |" in versus  # the pairs' means: (80 + 90 - 84 - 90) / 2, -3

@@ -140,7 +140,7 @@ def test_chosen_training_defaults_are_pinned():
     assert (a.estimator_residual, a.estimator_equivariant, a.estimator_target) == (True, True, True)
     assert a.estimator_others_only and a.estimator_num_cells == ()
     assert a.branch_loss == "mean"  # the branches' mean fitted to y_i (not every branch)
-    assert a.estimator_fit == "state"  # V_G fitted to R + gamma^n V_G' (the paper)
+    assert a.estimator_fit == "action"  # V_G + Ã(s, a) to the robots' kind of target
     assert not a.estimator_baseline  # the robot target bootstraps on V_G' alone (the paper)
     small = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[8]"])
     env = builders.make_env(small)
@@ -150,7 +150,7 @@ def test_chosen_training_defaults_are_pinned():
     assert mixer.per_agent and mixer.others_only  # one V_G,i per robot, from the others' mean
     assert len(mixer.net) == 1 and mixer.net[0].in_features == 1  # one linear layer
     assert loss.global_termination == "survival" and loss.next_value_from == "target"
-    assert loss.agent_target and loss.branch_loss == "mean" and loss.estimator_fit == "state"
+    assert loss.agent_target and loss.branch_loss == "mean" and loss.estimator_fit == "action"
     assert not loss.estimator_baseline
     iql = load_config(overrides=["algo=iql", "env.n_robots=2"])
     assert builders.make_loss(iql, builders.make_qnet(iql, env), env)[0].branch_loss == "mean"
@@ -162,6 +162,7 @@ def test_chosen_training_defaults_are_pinned():
         False,
     )
     assert (coop.estimator_num_cells, coop.estimator_output) == ((64, 64), "joint")
+    assert coop.estimator_fit == "state"  # the paper's fit (the action fit is navigation's)
     for algo, termination in (("qmix", "survival"), ("vdn", "agents")):
         mixed = load_config(overrides=[f"algo={algo}", "env.n_robots=2", "env.num_envs=2"])
         assert mixed.algo.mixer_termination == "auto"

@@ -113,8 +113,9 @@ class AlgoConfig:
     estimator_num_cells: tuple[int, ...] = ()
     estimator_target: bool = True  # V_G' from the estimator's target copy (the paper), or online
     # what the estimator fits: V_G to R + gamma^n V_G' (state, the paper), or V_G + Ã(s, a) to the
-    # robots' kind of target R + gamma^n (V_G' + Ã(s', a*)) (action; docs/gdq-stability.md s. 20)
-    estimator_fit: Literal["state", "action"] = "state"
+    # robots' kind of target R + gamma^n (V_G' + Ã(s', a*)) (action: no offset pulling the robot
+    # targets down while the values grow; docs/gdq-stability.md sections 20 and 23)
+    estimator_fit: Literal["state", "action"] = "action"
     # subtract the estimator's offset at s, w (V_G,i - V_i), from each robot target: the robot
     # regresses V_i(s) plus the estimator's TD error (docs/gdq-stability.md section 21)
     estimator_baseline: bool = False
@@ -270,6 +271,7 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
         "algo.n_step": 3,  # 25-step episodes; the navigation default (10) is tuned for 500-step epochs
         "algo.estimator_output": "joint",  # the shared reward of the task: one team value
         **PAPER_ESTIMATOR,
+        "algo.estimator_fit": "state",  # the paper's (the action fit was measured on navigation)
         "env.num_envs": 32,
         "frames_per_batch": 256,  # 8 steps of the 32 envs
         "optim.updates_per_batch": 8,  # 1 update per 32 env steps, ~8 replays per transition
