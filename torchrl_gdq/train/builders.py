@@ -261,7 +261,11 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
     # The estimator's and mixer's initial weights are drawn from a forked RNG, so that a seed's
     # robot networks, exploration and replay draw the same numbers whatever the algorithm:
     # paired runs of one seed then differ only by what the algorithm does with them.
-    with torch.random.fork_rng():
+    device = torch.device(cfg.device)
+    cuda = []  # the CUDA device whose RNG is forked besides the CPU's (none on a CPU run)
+    if device.type == "cuda":
+        cuda = [torch.cuda.current_device() if device.index is None else device.index]
+    with torch.random.fork_rng(devices=cuda):
         loss = _make_loss_module(cfg, qnet, env)
     a = cfg.algo
     if not any(name.startswith("target_") for name, _ in loss.named_children()):
