@@ -25,7 +25,7 @@ bootstrap CIs over the seeds, and the paired difference over the seeds both rows
     python benchmarks/ablation.py --report-only --rows geodesic --compare iql-geodesic \
         vdn-geodesic --plateau 300 900             # GDQ against IQL and VDN, 5-15 min means
     python benchmarks/ablation.py --report-only --rows fit-action --compare iql-mean-geodesic \
-        --plateau-steps 300000 700000              # ... at equal experience: 300k-700k steps
+        --plateau-steps 150000 600000              # ... at equal experience: 150k-600k steps
 
 Runs go two at a time (one torch thread each); rerunning the same command skips finished runs
 and continues killed ones from their last checkpoint.
