@@ -631,6 +631,9 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"unknown rows {unknown}: expected some of {list(ROWS)}")
     if args.compare_at is not None and args.compare_at not in args.frame_marks:
         p.error(f"--compare-at {args.compare_at:g} is not one of --frame-marks {args.frame_marks}")
+    for flag, window in (("--plateau", args.plateau), ("--plateau-steps", args.plateau_steps)):
+        if window is not None and not 0 <= window[0] < window[1]:
+            p.error(f"{flag} {window[0]:g} {window[1]:g}: expected 0 <= START < END")
     if args.list:
         for slug, (label, algo, overrides) in ROWS.items():
             print(f"{slug:16s} {algo:5s} {' '.join(overrides) or '(defaults)':48s} {label}")

@@ -284,6 +284,9 @@ def test_report_compares_at_equal_env_steps(tmp_path, capsys):
     with pytest.raises(SystemExit):
         ablation.main([*argv, "--compare-at", "50000"])
     assert "--compare-at 50000 is not one of --frame-marks [30000.0]" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # an inverted window: refused before any run or report
+        ablation.main([*argv, "--plateau-steps", "60000", "0"])
+    assert "--plateau-steps 60000 0: expected 0 <= START < END" in capsys.readouterr().err
     ablation.main([*argv, "--plateau-steps", "0", "60000"])  # the means over 0-60k env steps
     versus = (tmp_path / "compare.md").read_text()
     assert versus.startswith("On the mean success % over 0k-60k steps:")
