@@ -5,10 +5,12 @@ __version__ = "0.1.0"
 from torchrl_gdq.modules import (  # noqa: E402
     BranchEGreedyModule,
     BranchGreedyModule,
+    DuelingHead,
     DuelingQModule,
     GlobalValueMixer,
     MatmulLSTM,
     MultiAgentDuelingNet,
+    OthersMeanMixer,
 )
 from torchrl_gdq.objectives import (  # noqa: E402
     BranchingDQNLoss,
@@ -21,10 +23,12 @@ __all__ = [
     "BranchGreedyModule",
     "BranchingDQNLoss",
     "BranchingMixerDQNLoss",
+    "DuelingHead",
     "DuelingQModule",
     "GDQLoss",
     "GlobalValueMixer",
     "MatmulLSTM",
     "MultiAgentDuelingNet",
+    "OthersMeanMixer",
     "__version__",
 ]

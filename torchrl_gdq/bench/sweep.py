@@ -358,10 +358,10 @@ def _config_diff(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list
 
 
 def _check_same_config(spec: RunSpec, stored: dict[str, Any], what: str) -> None:
-    from torchrl_gdq.train.config import config_from_dict, config_to_dict, saved_config
+    from torchrl_gdq.train.config import config_from_dict, config_to_dict
 
     expected = _comparable(config_to_dict(config_from_dict(spec.config)))
-    diff = _config_diff(expected, _comparable(config_to_dict(saved_config(stored))))
+    diff = _config_diff(expected, _comparable(config_to_dict(config_from_dict(stored))))
     if diff:
         raise SweepError(
             f"run {spec.name}: its {what} was made with another config ("

@@ -358,3 +358,49 @@ class DuelingQModule(TensorDictModule):
             in_keys=[observation_key],
             out_keys=[(group, "state_value"), (group, "advantage"), (group, "action_value")],
         )
+
+
+class DuelingHead(nn.Module):
+    """Dueling streams on any network's output: ``[*, 1 + K]`` -> ``(V, A, Q)``.
+
+    The short path from torchrl's ``MultiAgentMLP`` to a network the GDQ loss accepts: give
+    the MLP ``n_agent_outputs = 1 + K``; its first output is the state value ``V_i``, the
+    other ``K`` the advantages, and ``Q = V + A - mean_K A`` (Wang et al., 2016). With one
+    action branch the advantage and action value are ``[*B, N, K]``, which torchrl's
+    ``QValueModule`` and ``EGreedyModule`` read as they read ``MultiAgentMLP``'s action values.
+
+    Args:
+        net: a module whose output is ``[*B, N, 1 + K]``, e.g. ``MultiAgentMLP``.
+
+    Shapes:
+        ``forward(*inputs)`` returns ``(state_value [*B, N, 1], advantage [*B, N, K],
+        action_value [*B, N, K])``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.modules import MultiAgentMLP
+        >>> K = 5
+        >>> mlp = MultiAgentMLP(n_agent_inputs=4, n_agent_outputs=1 + K, n_agents=3,
+        ...                     centralized=False, share_params=True, depth=1, num_cells=16)
+        >>> qnet = TensorDictModule(
+        ...     DuelingHead(mlp), in_keys=[("agents", "observation")],
+        ...     out_keys=[("agents", "state_value"), ("agents", "advantage"), ("agents", "action_value")])
+        >>> td = qnet(TensorDict({("agents", "observation"): torch.randn(8, 3, 4)}, [8]))
+        >>> td["agents", "state_value"].shape, td["agents", "action_value"].shape
+        (torch.Size([8, 3, 1]), torch.Size([8, 3, 5]))
+    """
+
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.net = net
+
+    def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(V [*B, N, 1], A [*B, N, K], Q [*B, N, K])`` from the network's ``[*B, N, 1 + K]``."""
+        out = self.net(*inputs)
+        if out.shape[-1] < 2:
+            raise ValueError(
+                f"DuelingHead expected the network's output [*B, N, 1 + K] with K >= 1 choices, "
+                f"got {tuple(out.shape)}: build it with n_agent_outputs = 1 + K."
+            )
+        value, advantage = out.split([1, out.shape[-1] - 1], dim=-1)
+        return value, advantage, value + advantage - advantage.mean(-1, keepdim=True)

@@ -1,4 +1,11 @@
-"""GDQ's joint state-value estimator, a torchrl :class:`~torchrl.modules.models.multiagent.Mixer`."""
+"""GDQ's state-value estimators, torchrl :class:`~torchrl.modules.models.multiagent.Mixer` s.
+
+Where :class:`~torchrl.modules.models.multiagent.VDNMixer` (a sum) and
+:class:`~torchrl.modules.models.multiagent.QMixer` (a monotonic hyper-network of the global
+state) mix the agents' *chosen action values* into a joint Q, these estimators map the agents'
+*state values* ``V_j`` ``[*B, N, 1]`` to a global state value. GDQ feeds them detached ``V_j``,
+so they never train the agents.
+"""
 
 from __future__ import annotations
 
@@ -10,47 +17,28 @@ from torchrl.data.utils import DEVICE_TYPING
 from torchrl.modules.models.multiagent import Mixer
 
 
+def _check_state_values(owner: str, state_value: torch.Tensor, n_agents: int) -> None:
+    if state_value.shape[-2:] != (n_agents, 1):
+        raise ValueError(
+            f"{owner} expected state values of shape [*B, {n_agents}, 1], got "
+            f"{tuple(state_value.shape)}: pass the agents' V_i, e.g. ('agents', 'state_value')."
+        )
+
+
 class GlobalValueMixer(Mixer):
-    """Joint state-value estimator ``V_G = f_c([V_1 .. V_N])`` of GDQ.
+    """The paper's joint state-value estimator ``V_G = f_c([V_1 .. V_N])``.
 
-    Where :class:`~torchrl.modules.models.multiagent.VDNMixer` (a sum) and
-    :class:`~torchrl.modules.models.multiagent.QMixer` (a monotonic hyper-network of the
-    global state) mix the agents' *chosen action values* into a joint Q, this mixer maps the
-    agents' *state values* to a joint state value: an MLP (two ReLU layers of 64 by default)
-    with a linear output, and no global state. GDQ feeds it detached ``V_i``, so it never
-    trains the agents.
-
-    ``per_agent=True`` reads the paper's estimator target ``y = r + gamma V(v')`` with a bold,
-    vector ``r``: the same centralized input, one output per agent, ``V_G,i`` learned from agent
-    ``i``'s own return (for tasks whose rewards are individual, like the navigation task).
-
-    ``residual=True`` adds a skip connection: ``V_G,i = V_i + f_c(v)_i`` (per agent) or
-    ``V_G = mean_i V_i + f_c(v)`` (joint), with ``f_c``'s output layer starting at zero. The
-    estimator then starts as the robots' own values (IQL's target) and learns what the
-    others' values add to them.
-
-    ``equivariant=True`` shares one MLP between the robots: ``V_G,i = f_c(V_i, mean_{j != i} V_j)``
-    (the joint value is the mean of the ``V_G,i``). The estimator then cannot weigh each other
-    robot on its own, and permuting the robots permutes its outputs. With one input per robot,
-    the free MLP learned small weights of either sign on the others' values that averaged
-    to nothing (``docs/gdq-stability.md`` section 12).
-
-    ``others_only=True`` (with ``residual`` and ``equivariant``) keeps the robot's own value out
-    of the MLP: ``V_G,i = V_i + f_c(mean_{j != i} V_j)``. ``V_i`` then passes with weight 1, and
-    the estimator can only add what the others' values say. A free own weight, fitted to the
-    robots' noisy values, came out at 0.93-0.97 (section 12): it shrinks the differences between
-    next states' values in every robot target (``docs/gdq-stability.md`` section 15).
+    An MLP (two ReLU layers of 64 by default) with a linear output over all the agents' state
+    values, and no global state (Marchesini & Farinelli, section III). ``per_agent=True`` reads
+    the paper's estimator target ``y = r + gamma V(v')`` with a bold, vector ``r``: the same
+    centralized input, one output ``V_G,i`` per agent, each learned from agent ``i``'s own
+    return (for tasks whose rewards are individual).
 
     Args:
         n_agents: number of agents ``N``.
 
     Keyword Args:
         per_agent: one output per agent instead of one joint value. Defaults to ``False``.
-        residual: ``V_i`` (or their mean) plus the MLP's output. Defaults to ``False``.
-        equivariant: one MLP for every robot, over its own value and the mean of the others'
-            (needs ``n_agents >= 2``). Defaults to ``False``.
-        others_only: the MLP reads only the mean of the others' values (needs ``residual`` and
-            ``equivariant``). Defaults to ``False``.
         num_cells: hidden widths. Defaults to ``(64, 64)``.
         activation_class: hidden activation. Defaults to ``nn.ReLU``.
         device: where the parameters live.
@@ -75,9 +63,6 @@ class GlobalValueMixer(Mixer):
         n_agents: int,
         *,
         per_agent: bool = False,
-        residual: bool = False,
-        equivariant: bool = False,
-        others_only: bool = False,
         num_cells: Sequence[int] = (64, 64),
         activation_class: type[nn.Module] = nn.ReLU,
         device: DEVICE_TYPING | None = None,
@@ -85,42 +70,20 @@ class GlobalValueMixer(Mixer):
         super().__init__(
             n_agents=n_agents, needs_state=False, state_shape=torch.Size([]), device=device
         )
-        if equivariant and n_agents < 2:
-            raise ValueError(
-                f"GlobalValueMixer(equivariant=True) reads the other robots' mean value and needs "
-                f"n_agents >= 2, got {n_agents}."
-            )
-        if others_only and not (residual and equivariant):
-            raise ValueError(
-                "GlobalValueMixer(others_only=True) adds the MLP of the others' mean to V_i and "
-                f"needs residual=True and equivariant=True, got residual={residual}, "
-                f"equivariant={equivariant}."
-            )
         layers: list[nn.Module] = []
-        in_features = (1 if others_only else 2) if equivariant else n_agents
+        in_features = n_agents
         for cells in num_cells:
             layers += [nn.Linear(in_features, cells, device=device), activation_class()]
             in_features = cells
-        out_features = 1 if equivariant or not per_agent else n_agents
-        layers.append(nn.Linear(in_features, out_features, device=device))
-        if residual:
-            nn.init.zeros_(layers[-1].weight)
-            nn.init.zeros_(layers[-1].bias)
+        layers.append(nn.Linear(in_features, n_agents if per_agent else 1, device=device))
         self.net = nn.Sequential(*layers)
         self.per_agent = per_agent
-        self.residual = residual
-        self.equivariant = equivariant
-        self.others_only = others_only
 
     def forward(self, state_value: torch.Tensor) -> torch.Tensor:
         """``[*B, N, 1]`` -> ``[*B, 1]`` (torchrl's checks), or ``[*B, N, 1]`` with ``per_agent``."""
         if not self.per_agent:
             return super().forward(state_value)
-        if state_value.shape[-2:] != (self.n_agents, 1):
-            raise ValueError(
-                f"GlobalValueMixer expected state values of shape [*B, {self.n_agents}, 1], "
-                f"got {tuple(state_value.shape)}."
-            )
+        _check_state_values(type(self).__name__, state_value, self.n_agents)
         return self.mix(state_value, None)
 
     def mix(self, chosen_action_value: torch.Tensor, state: torch.Tensor | None) -> torch.Tensor:
@@ -129,16 +92,58 @@ class GlobalValueMixer(Mixer):
         The argument keeps torchrl's ``Mixer.mix`` name; here it holds the ``V_i`` (``state`` is
         unused).
         """
-        v = chosen_action_value  # [*B, N, 1]
-        if self.equivariant:  # one MLP over each robot's features [*B, N, 1 or 2]
-            others = (v.sum(-2, keepdim=True) - v) / (self.n_agents - 1)
-            out = self.net(others if self.others_only else torch.cat((v, others), dim=-1))
-            if not self.per_agent:
-                out = out.mean(-2)  # [*B, 1]
-        else:
-            out = self.net(v.squeeze(-1))  # [*B, N or 1]
-            if self.per_agent:
-                out = out.unsqueeze(-1)
-        if self.residual:
-            out = out + (v if self.per_agent else v.mean(-2))
-        return out
+        out = self.net(chosen_action_value.squeeze(-1))  # [*B, N or 1]
+        return out.unsqueeze(-1) if self.per_agent else out
+
+
+class OthersMeanMixer(Mixer):
+    """Per-agent estimator ``V_G,i = V_i + w * mean_{j != i} V_j + b`` (GDQ on navigation).
+
+    Two scalars, shared by the agents: permuting the agents permutes the outputs, and agent
+    ``i``'s own value passes with weight 1, so the estimator can only add what the others'
+    values say about its return. ``w`` and ``b`` start at 0: GDQ then starts from IQL's target
+    and learns how much the others' values move it. Why navigation trains with it rather than
+    :class:`GlobalValueMixer`: the docs page "Design choices and evidence".
+
+    Args:
+        n_agents: number of agents ``N`` (at least 2).
+
+    Keyword Args:
+        device: where the parameters live.
+
+    Shapes:
+        ``[*B, N, 1]`` -> ``[*B, N, 1]``.
+
+    Examples:
+        >>> mixer = OthersMeanMixer(3)
+        >>> v = torch.tensor([[[1.0], [2.0], [6.0]]])
+        >>> torch.equal(mixer(v), v)  # w = b = 0: the agents' own values
+        True
+        >>> with torch.no_grad():
+        ...     _ = mixer.weight.fill_(0.5), mixer.bias.fill_(1.0)
+        >>> mixer(v).squeeze(-1)  # V_i + 0.5 * mean of the two others + 1
+        tensor([[4.0000, 4.7500, 7.7500]], grad_fn=<SqueezeBackward1>)
+    """
+
+    def __init__(self, n_agents: int, *, device: DEVICE_TYPING | None = None):
+        if not isinstance(n_agents, int) or n_agents < 2:
+            raise ValueError(
+                f"OthersMeanMixer reads the other agents' mean value and needs n_agents >= 2, got "
+                f"{n_agents!r}; for one agent use GlobalValueMixer(1, per_agent=True)."
+            )
+        super().__init__(
+            n_agents=n_agents, needs_state=False, state_shape=torch.Size([]), device=device
+        )
+        self.weight = nn.Parameter(torch.zeros(1, 1, device=device))
+        self.bias = nn.Parameter(torch.zeros(1, device=device))
+
+    def forward(self, state_value: torch.Tensor) -> torch.Tensor:
+        """``[*B, N, 1]`` -> ``[*B, N, 1]``."""
+        _check_state_values(type(self).__name__, state_value, self.n_agents)
+        return self.mix(state_value, None)
+
+    def mix(self, chosen_action_value: torch.Tensor, state: torch.Tensor | None) -> torch.Tensor:
+        """``V_i + w * mean_{j != i} V_j + b``, ``[*B, N, 1]`` (``state`` is unused)."""
+        v = chosen_action_value
+        others = (v.sum(-2, keepdim=True) - v) / (self.n_agents - 1)
+        return nn.functional.linear(others, self.weight, self.bias) + v

@@ -14,20 +14,20 @@ class BranchingDQNLoss(BranchingQLossBase):
     """IQL baseline: every agent learns its own branching dueling double DQN.
 
     ``y_i = G_i + gamma^n (1 - term_i) mean_d Q'_i^d(s', a*_d)`` with ``a*_d`` the online
-    per-branch argmax and ``Q'`` the target net (``agent_target=True``) or the online net,
+    per-branch argmax and ``Q'`` the target net (``delay_value=True``) or the online net,
     detached (the mean-over-branches target of Tavakoli et al., 2018). The loss is the mean
     over batch (PER-weighted), agents and branches of ``loss_function(y_i, Q_i^d(s, a_d))``
     (or of ``loss_function(y_i, mean_d Q_i^d(s, a_d))``, ``branch_loss="mean"``):
     the same target as :class:`~torchrl_gdq.objectives.GDQLoss` with
-    ``global_value_weight=0``. Priorities as GDQ's.
+    ``global_value_weight=0``. Priorities as GDQ's; inputs and ``gamma`` as every loss of the
+    package (:class:`~torchrl_gdq.objectives.common.BranchingQLossBase`).
 
     Args:
         agent_network: the agents' :class:`~torchrl_gdq.modules.DuelingQModule`.
 
     Keyword Args:
-        gamma: discount. Defaults to ``0.99``.
-        agent_target: a target copy of the agent network evaluates ``Q'`` (double Q);
-            ``False`` uses the online net, detached. Defaults to ``True``.
+        delay_value: a target copy of the agent network evaluates ``Q'`` (double Q;
+            torchrl's meaning); ``False`` uses the online net, detached. Defaults to ``True``.
         loss_function: ``"l2"``, ``"smooth_l1"`` (or ``"l1"``). Defaults to ``"l2"``.
         priority_reduction: ``"mean"`` or ``"max"`` of ``|td|`` over agents and branches.
         branch_loss: ``"each"``: every branch's ``Q_i^d(s, a_d)`` is fitted to ``y_i``
@@ -40,7 +40,7 @@ class BranchingDQNLoss(BranchingQLossBase):
         >>> import torch
         >>> from torchrl_gdq.modules import DuelingQModule, MultiAgentDuelingNet
         >>> B, N, D, K, F = 4, 2, 2, 3, 5
-        >>> loss = BranchingDQNLoss(DuelingQModule(MultiAgentDuelingNet(F, N, D, K)), gamma=0.9)
+        >>> loss = BranchingDQNLoss(DuelingQModule(MultiAgentDuelingNet(F, N, D, K)))
         >>> data = TensorDict({
         ...     ("agents", "observation"): torch.randn(B, N, F),
         ...     ("agents", "action"): torch.randint(K, (B, N, D)),
@@ -57,8 +57,8 @@ class BranchingDQNLoss(BranchingQLossBase):
         "loss",
         "agent_value_mean",
         "agent_value_std",
-        "agent_target_mean",
-        "agent_td_abs_mean",
+        "target_mean",
+        "td_abs_mean",
         "terminal_fraction",
     ]
 
@@ -66,8 +66,7 @@ class BranchingDQNLoss(BranchingQLossBase):
         self,
         agent_network: TensorDictModule,
         *,
-        gamma: float = 0.99,
-        agent_target: bool = True,
+        delay_value: bool = True,
         loss_function: str = "l2",
         priority_reduction: Literal["mean", "max"] = "mean",
         branch_loss: Literal["each", "mean"] = "each",
@@ -76,8 +75,7 @@ class BranchingDQNLoss(BranchingQLossBase):
     ):
         super().__init__(
             agent_network,
-            gamma=gamma,
-            agent_target=agent_target,
+            delay_value=delay_value,
             loss_function=loss_function,
             priority_reduction=priority_reduction,
             branch_loss=branch_loss,
@@ -87,10 +85,7 @@ class BranchingDQNLoss(BranchingQLossBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Loss and diagnostics (a TensorDict with no batch size); writes ``"td_error"``."""
-        tr = self._transition(tensordict)
-        value, _, action_value = self._agent_outputs(
-            tensordict, self.agent_network_params, tr.action
-        )
+        tr, value, _, action_value = self._read(tensordict)
         chosen = self._regressed(chosen_action_value(action_value, tr.action))  # [*B, N, D or 1]
         nxt = self._next_values(tensordict, tr.action)
         target = self._agent_target(tr, nxt.state_value + nxt.advantage)  # [*B, N, 1]
@@ -98,7 +93,5 @@ class BranchingDQNLoss(BranchingQLossBase):
         self._write_priority(tensordict, td_error.abs())
         return TensorDict(
             loss=self._distance(chosen, target, tr.weight),
-            **self._agent_diagnostics(tr, value),
-            agent_target_mean=target.mean(),
-            agent_td_abs_mean=td_error.abs().mean(),
+            **self._agent_diagnostics(tr, value, target, td_error),
         )

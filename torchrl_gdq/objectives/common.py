@@ -9,6 +9,7 @@ one-per-transition priority written to ``"td_error"``.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
@@ -36,15 +37,18 @@ def _require(
     key: NestedKey,
     shape: tuple[int, ...] | None,
     expected: str,
+    where: str = "the input",
 ) -> torch.Tensor:
-    """``tensordict[key]``, or an error naming ``key`` and the expected shape ``expected``."""
+    """``tensordict[key]``, or an error naming ``key``, ``where`` it was looked for and the
+    expected shape ``expected``."""
     key = unravel_key(key)
     value = tensordict.get(key, None)
     if value is None:
-        raise KeyError(f"{owner}: the input has no {key!r} (expected: {expected}).")
+        raise KeyError(f"{owner}: {where} has no {key!r} (expected: {expected}).")
     if shape is not None and tuple(value.shape) != tuple(shape):
         raise ValueError(
-            f"{owner}: {key!r} has shape {tuple(value.shape)}; expected {expected} = {tuple(shape)}."
+            f"{owner}: {key!r} in {where} has shape {tuple(value.shape)}; expected {expected} = "
+            f"{tuple(shape)}."
         )
     return value
 
@@ -107,7 +111,7 @@ class NextValues(NamedTuple):
     """The agents' bootstrap terms at ``s'`` (no gradient), each ``[*B, N, 1]``.
 
     ``mean_d Q_i^d(s', a*_d) = state_value + advantage``, with ``a*_d`` the online
-    per-branch argmax and the evaluation by the target net (``agent_target=True``) or the
+    per-branch argmax and the evaluation by the target net (``delay_value=True``) or the
     online net.
 
     Examples:
@@ -128,12 +132,29 @@ class BranchingQLossBase(LossModule):
     :class:`~torchrl_gdq.objectives.BranchingDQNLoss` and
     :class:`~torchrl_gdq.objectives.BranchingMixerDQNLoss`.
 
-    The data are n-step transitions (``docs/keys.md``): ``("next", group, "reward")`` is the
-    return ``G_i`` ``[*B, N, 1]``, ``("next", group, "terminated")`` ``[*B, N, 1]`` stops the
-    bootstrap of that agent (``("next", group, "done")`` is read when it is absent), and
-    ``"steps_to_next_obs"`` ``[*B, 1]`` (optional, else 1) is ``n`` in ``gamma ** n``. Only
-    this TD(0)-on-n-step-data form is offered: :meth:`make_value_estimator` accepts
-    ``ValueEstimators.TD0`` (and ``gamma``) and refuses any other estimator.
+    The data are n-step transitions (docs page "TensorDict keys"), in this package's layout or
+    in torchrl's multi-agent layout as ``VmasEnv`` and ``PettingZooWrapper`` give it:
+
+    - ``(group, "action")``: int64 ``[*B, N, D]`` (``D`` branches), or ``[*B, N]``, one
+      categorical choice per agent, read as ``D = 1`` (the agent network may then write its
+      advantage and action value as ``[*B, N, K]``);
+    - ``("next", group, "reward")`` ``[*B, N, 1]``, the return ``G_i`` of each agent; when it
+      is absent, the root team reward ``("next", "reward")`` ``[*B, 1]`` is given to every agent;
+    - ``("next", group, "terminated")`` ``[*B, N, 1]`` stops that agent's bootstrap; when it is
+      absent, the root ``("next", "terminated")`` ``[*B, 1]`` (the whole team terminated) is
+      given to every agent, then ``done`` in the same order. A root termination stops every
+      agent's bootstrap together: the losses cannot tell one agent's end from the team's;
+    - ``"steps_to_next_obs"`` int64 ``[*B, 1]`` (absent: 1, one-step data) is ``n`` in
+      ``gamma ** n``.
+
+    Shapes and dtypes are checked on every batch. Values (action indices in ``[0, K)``, finite
+    rewards, ``steps_to_next_obs >= 1``) are checked on every batch whose action is on the CPU
+    (one small reduction), and on the first batch otherwise: on a GPU the check would wait for
+    the device on every update. :meth:`check_batch` runs every check on demand, e.g. where data
+    enter a replay buffer.
+
+    Only TD(0) on n-step data is offered: :meth:`make_value_estimator` accepts
+    ``ValueEstimators.TD0`` (and ``gamma``, by default 0.99) and refuses any other estimator.
 
     Examples:
         Every subclass shares the key contract and the value-estimator rule:
@@ -161,13 +182,14 @@ class BranchingQLossBase(LossModule):
 
         Attributes:
             state_value: agent network output ``V_i`` ``[*B, N, 1]``.
-            advantage: agent network output ``A_i^d`` ``[*B, N, D, K]``.
-            action_value: agent network output ``Q_i^d`` ``[*B, N, D, K]``.
-            action: branch actions, int64 ``[*B, N, D]``.
-            reward: per-agent n-step return under ``"next"``, ``[*B, N, 1]``.
-            terminated: per-agent termination under ``"next"``, ``[*B, N, 1]``.
+            advantage: agent network output ``A_i^d`` ``[*B, N, D, K]`` (or ``[*B, N, K]``).
+            action_value: agent network output ``Q_i^d`` ``[*B, N, D, K]`` (or ``[*B, N, K]``).
+            action: branch actions, int64 ``[*B, N, D]`` (or ``[*B, N]``).
+            reward: per-agent n-step return under ``"next"``, ``[*B, N, 1]`` (root fallback).
+            terminated: per-agent termination under ``"next"``, bool ``[*B, N, 1]`` (root
+                fallback).
             done: fallback for ``terminated``.
-            steps_to_next_obs: window length ``n``, int64 ``[*B, 1]`` (optional).
+            steps_to_next_obs: window length ``n``, int64 ``[*B, 1]`` (optional: 1).
             priority: where the priority ``[*B, 1]`` is written. ``"td_error"``.
             priority_weight: PER importance weights ``[*B]`` (``"_weight"`` is also read).
         """
@@ -198,8 +220,7 @@ class BranchingQLossBase(LossModule):
         self,
         agent_network: TensorDictModule,
         *,
-        gamma: float = 0.99,
-        agent_target: bool = True,
+        delay_value: bool = True,
         loss_function: str = "l2",
         priority_reduction: str = "mean",
         branch_loss: Literal["each", "mean"] = "each",
@@ -220,16 +241,38 @@ class BranchingQLossBase(LossModule):
         self.priority_reduction = priority_reduction
         self.branch_loss = branch_loss
         self.use_prioritized_weights = use_prioritized_weights
-        self.agent_target = bool(agent_target)
+        self.delay_value = bool(delay_value)
         self.group = group
-        self.register_buffer("gamma", torch.tensor(self._checked_gamma(gamma)))
+        self._values_checked = False
+        self.register_buffer("gamma", torch.tensor(0.99))
         for field in dataclasses.fields(self.tensor_keys):
             key = getattr(self.tensor_keys, field.name)
             if isinstance(key, tuple) and key[0] == "agents":
                 setattr(self.tensor_keys, field.name, (group, *key[1:]))
+        self._check_agent_network(agent_network)
         self.convert_to_functional(
-            agent_network, "agent_network", create_target_params=self.agent_target
+            agent_network, "agent_network", create_target_params=self.delay_value
         )
+
+    def _check_agent_network(self, agent_network: TensorDictModule) -> None:
+        """A dueling network: its ``out_keys`` hold the state value and the advantage."""
+        keys = self.tensor_keys
+        out_keys = [unravel_key(k) for k in agent_network.out_keys]
+        missing = [
+            unravel_key(k)
+            for k in (keys.state_value, keys.advantage, keys.action_value)
+            if unravel_key(k) not in out_keys
+        ]
+        if missing:
+            raise ValueError(
+                f"{type(self).__name__} needs a dueling agent network that writes the state value "
+                f"{unravel_key(keys.state_value)!r}, the advantage {unravel_key(keys.advantage)!r} "
+                f"and the action value {unravel_key(keys.action_value)!r}; this network writes "
+                f"{out_keys} (missing {missing}). Fix: DuelingQModule(MultiAgentDuelingNet(...)), "
+                "or wrap torchrl's MultiAgentMLP(n_agent_outputs=1 + K) in DuelingHead, with "
+                "out_keys=[(group, 'state_value'), (group, 'advantage'), (group, 'action_value')] "
+                "(torchrl_gdq.modules)."
+            )
 
     # -- torchrl plumbing --------------------------------------------------------------
     @staticmethod
@@ -283,28 +326,83 @@ class BranchingQLossBase(LossModule):
         ]
 
     # -- reading the batch ------------------------------------------------------------
+    def _per_agent(
+        self,
+        tensordict: TensorDictBase,
+        keys: Sequence[NestedKey],
+        agent_shape: tuple[int, ...],
+        what: str,
+    ) -> tuple[NestedKey, torch.Tensor]:
+        """The first of ``("next", key)`` (then its root ``("next", key[-1])``) for ``keys``,
+        ``[*B, N, 1]`` or a team value ``[*B, 1]`` given to every agent -> ``[*B, N, 1]``."""
+        name = type(self).__name__
+        candidates: list[NestedKey] = []
+        for key in keys:
+            key = unravel_key(key)
+            candidates.append(unravel_key(("next", key)))
+            if isinstance(key, tuple) and len(key) > 1:
+                candidates.append(("next", key[-1]))
+        team_shape = (*agent_shape[:-2], 1)
+        expected = (
+            f"{what} [*B, N, 1] = {agent_shape} (per agent) or [*B, 1] = {team_shape} "
+            "(one for the team, given to every agent)"
+        )
+        for key in candidates:
+            value = tensordict.get(key, None)
+            if value is None:
+                continue
+            if tuple(value.shape) == team_shape:
+                value = value.unsqueeze(-2).expand(agent_shape)
+            elif tuple(value.shape) != agent_shape:
+                raise ValueError(
+                    f"{name}: {key!r} has shape {tuple(value.shape)}; expected {expected}."
+                )
+            return key, value
+        raise KeyError(
+            f"{name}: the input has no {candidates[0]!r} (nor {', '.join(map(repr, candidates[1:]))}); "
+            f"expected {expected}. Fix: write it in the data, or set_keys() to where it is."
+        )
+
     def _transition(self, tensordict: TensorDictBase) -> Transition:
         name, keys = type(self).__name__, self.tensor_keys
         batch = tuple(tensordict.batch_size)
-        action = _require(name, tensordict, keys.action, None, "int64 [*B, N, D]")
-        if action.ndim != len(batch) + 2 or tuple(action.shape[: len(batch)]) != batch:
+        layouts = "int64 [*B, N, D] (D branches) or [*B, N] (a categorical action, D = 1)"
+        action = _require(name, tensordict, keys.action, None, layouts)
+        if action.ndim not in (len(batch) + 1, len(batch) + 2) or (
+            tuple(action.shape[: len(batch)]) != batch
+        ):
             raise ValueError(
-                f"{name}: {keys.action!r} has shape {tuple(action.shape)}; expected int64 "
-                f"[*B, N, D] with *B = {batch}."
+                f"{name}: {keys.action!r} has shape {tuple(action.shape)}; expected {layouts} "
+                f"with *B = {batch}. Fix: one-hot actions -> a Categorical action spec "
+                "(e.g. VmasEnv(categorical_actions=True)), or action.argmax(-1)."
             )
         if action.dtype != torch.int64:
-            raise ValueError(f"{name}: {keys.action!r} has dtype {action.dtype}; expected int64.")
+            raise ValueError(
+                f"{name}: {keys.action!r} has dtype {action.dtype}; expected int64 action "
+                "indices. Fix: store action.long()."
+            )
+        if action.ndim == len(batch) + 1:
+            action = action.unsqueeze(-1)
         agent_shape = (*batch, action.shape[-2], 1)
-        reward = _require(name, tensordict, ("next", keys.reward), agent_shape, "[*B, N, 1]")
-        term_key = ("next", keys.terminated)
-        if tensordict.get(term_key, None) is None:
-            term_key = ("next", keys.done)
-        terminated = _require(name, tensordict, term_key, agent_shape, "bool [*B, N, 1]")
+        _, reward = self._per_agent(tensordict, [keys.reward], agent_shape, "float")
+        term_key, terminated = self._per_agent(
+            tensordict, [keys.terminated, keys.done], agent_shape, "bool"
+        )
+        if terminated.dtype != torch.bool:
+            raise ValueError(
+                f"{name}: {term_key!r} has dtype {terminated.dtype}; expected bool (True where "
+                "the episode ended for that agent). Fix: store terminated.bool()."
+            )
         steps = tensordict.get(keys.steps_to_next_obs, None)
         if steps is None:
             discount = self.gamma.expand(*batch, 1)
         else:
             steps = _require(name, tensordict, keys.steps_to_next_obs, (*batch, 1), "[*B, 1]")
+            if steps.is_floating_point():
+                raise ValueError(
+                    f"{name}: {keys.steps_to_next_obs!r} has dtype {steps.dtype}; expected an "
+                    "integer count of env steps >= 1. Fix: store it as int64."
+                )
             discount = self.gamma ** steps.to(self.gamma.dtype)
         weight = None
         if self.use_prioritized_weights in (True, "auto"):
@@ -318,6 +416,82 @@ class BranchingQLossBase(LossModule):
                 )
         return Transition(action, reward, 1.0 - terminated.to(reward.dtype), discount, weight)
 
+    def _check_values(
+        self, tensordict: TensorDictBase, transition: Transition, choices: int
+    ) -> None:
+        """Action indices in ``[0, K)``, finite rewards, ``steps_to_next_obs >= 1``: one
+        reduction, read on the host (see the class docstring for when)."""
+        name, keys = type(self).__name__, self.tensor_keys
+        action, reward = transition.action, transition.reward
+        steps = tensordict.get(keys.steps_to_next_obs, None)
+        bad = torch.stack(
+            [
+                ((action < 0) | (action >= choices)).any(),
+                ~torch.isfinite(reward).all(),
+                (steps < 1).any() if steps is not None else action.new_zeros((), dtype=torch.bool),
+            ]
+        ).tolist()
+        self._values_checked = True
+        if bad[0]:
+            low, high = int(action.min()), int(action.max())
+            raise ValueError(
+                f"{name}: {keys.action!r} holds indices in [{low}, {high}]; expected indices in "
+                f"[0, {choices}) (K = {choices}, the agent network's advantage has "
+                f"{choices} choices per branch). Fix: the env's action spec and the network's K "
+                "must agree."
+            )
+        if bad[1]:
+            count = int((~torch.isfinite(reward)).sum())
+            raise ValueError(
+                f"{name}: the reward under ('next', ...{keys.reward!r}) has {count} non-finite "
+                "entries (nan or inf); expected finite rewards. Fix: find where the env or a "
+                "transform writes them, or drop those transitions before replay."
+            )
+        if bad[2]:
+            raise ValueError(
+                f"{name}: {keys.steps_to_next_obs!r} has values down to {int(steps.min())}; "
+                "expected counts of env steps >= 1 (gamma ** n discounts the bootstrap). Fix: "
+                "the n-step transform writes n >= 1; leave the key out for one-step data."
+            )
+
+    def check_batch(self, tensordict: TensorDictBase) -> None:
+        """Every check of the input, values included, on ``tensordict`` (raises on the first
+        problem; nothing is written). For data about to enter a replay buffer.
+
+        Examples:
+            >>> from tensordict import TensorDict
+            >>> from torchrl_gdq.modules import DuelingQModule, MultiAgentDuelingNet
+            >>> from torchrl_gdq.objectives import BranchingDQNLoss
+            >>> loss = BranchingDQNLoss(DuelingQModule(MultiAgentDuelingNet(5, 2, 1, 3)))
+            >>> data = TensorDict({
+            ...     ("agents", "observation"): torch.randn(4, 2, 5),
+            ...     ("agents", "action"): torch.full((4, 2), 3),
+            ...     ("next", "agents", "observation"): torch.randn(4, 2, 5),
+            ...     ("next", "reward"): torch.zeros(4, 1),
+            ...     ("next", "terminated"): torch.zeros(4, 1, dtype=torch.bool),
+            ... }, [4])
+            >>> loss.check_batch(data)  # doctest: +ELLIPSIS
+            Traceback (most recent call last):
+            ...
+            ValueError: BranchingDQNLoss: ('agents', 'action') holds indices in [3, 3]; expected indices in [0, 3) ...
+        """
+        with torch.no_grad():
+            self._read(tensordict.copy(), check_values=True)
+
+    def _read(
+        self, tensordict: TensorDictBase, *, check_values: bool | None = None
+    ) -> tuple[Transition, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The transition and the online agent outputs at ``s`` (``V``, ``A``, ``Q``)."""
+        tr = self._transition(tensordict)
+        value, advantage, action_value = self._agent_outputs(
+            tensordict, self.agent_network_params, tr.action
+        )
+        if check_values is None:
+            check_values = tr.action.device.type == "cpu" or not self._values_checked
+        if check_values:
+            self._check_values(tensordict, tr, advantage.shape[-1])
+        return tr, value, advantage, action_value
+
     # -- agent network passes ---------------------------------------------------------
     def _agent_outputs(
         self, tensordict: TensorDictBase, params: TensorDictParams, action: torch.Tensor
@@ -327,15 +501,20 @@ class BranchingQLossBase(LossModule):
         for key in net.in_keys:
             _require(name, tensordict, key, None, "an input of the agent network")
         td = run_module(net, params, tensordict.select(*net.in_keys))
+        out = "the agent network's output"
         agent_shape = action.shape[:-1]
-        value = _require(name, td, keys.state_value, (*agent_shape, 1), "[*B, N, 1]")
-        advantage = _require(name, td, keys.advantage, None, "[*B, N, D, K]")
-        if tuple(advantage.shape[:-1]) != tuple(action.shape):
-            raise ValueError(
-                f"{name}: {keys.advantage!r} has shape {tuple(advantage.shape)}; expected "
-                f"[*B, N, D, K] with [*B, N, D] = {tuple(action.shape)} (the action's shape)."
-            )
-        action_value = _require(name, td, keys.action_value, advantage.shape, "[*B, N, D, K]")
+        value = _require(name, td, keys.state_value, (*agent_shape, 1), "[*B, N, 1]", out)
+        advantage = _require(name, td, keys.advantage, None, "[*B, N, D, K]", out)
+        action_value = _require(name, td, keys.action_value, None, "[*B, N, D, K]", out)
+        if action.shape[-1] == 1 and advantage.ndim == action.ndim:  # categorical: [*B, N, K]
+            advantage, action_value = advantage.unsqueeze(-2), action_value.unsqueeze(-2)
+        for key, tensor in ((keys.advantage, advantage), (keys.action_value, action_value)):
+            if tuple(tensor.shape[:-1]) != tuple(action.shape):
+                raise ValueError(
+                    f"{name}: {key!r} in {out} has shape {tuple(tensor.shape)}; expected "
+                    f"[*B, N, D, K] with [*B, N, D] = {tuple(action.shape)} (the action's shape; "
+                    "[*B, N, K] for a categorical action [*B, N])."
+                )
         return value, advantage, action_value
 
     @torch.no_grad()
@@ -345,7 +524,7 @@ class BranchingQLossBase(LossModule):
         value_online, advantage_online, _ = self._agent_outputs(
             next_td, self.agent_network_params, action
         )
-        if self.agent_target:
+        if self.delay_value:
             value, advantage, _ = self._agent_outputs(
                 next_td, self.target_agent_network_params, action
             )
@@ -388,11 +567,18 @@ class BranchingQLossBase(LossModule):
         return priority
 
     @staticmethod
-    def _agent_diagnostics(transition: Transition, value: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _agent_diagnostics(
+        transition: Transition, value: torch.Tensor, target: torch.Tensor, td: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """The diagnostics every loss returns: ``agent_value_mean``/``_std`` (``V_i(s)``),
+        ``target_mean`` and ``td_abs_mean`` (of the TD error the priority is made of) and
+        ``terminal_fraction``."""
         value = value.detach()
         return {
             "agent_value_mean": value.mean(),
             "agent_value_std": value.std(correction=0),
+            "target_mean": target.detach().mean(),
+            "td_abs_mean": td.detach().abs().mean(),
             "terminal_fraction": 1.0 - transition.nonterminal.mean(),
         }
 

@@ -33,18 +33,22 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
     ``y = R + gamma^n alive * mixer'((1 - term_i) u'_i(s'), state')``
 
     with ``u'_i(s') = mean_d Q'_i^d(s', a*_d)``: double Q (``a*_d`` the online per-branch
-    argmax, ``Q'`` the target agent net when ``agent_target``), the *target* mixer, and
+    argmax, ``Q'`` the target agent net when ``delay_value``), the *target* mixer, and
     per-agent terminal masking: a terminated agent contributes a zero utility, and when every
     agent terminated (``alive = max_i (1 - term_i) = 0``) nothing is bootstrapped, so that a
     mixer with a state-dependent bias (QMIX) cannot bootstrap past the end of every robot.
     ``R`` is the team reward, the sum of the ``G_i`` by default (as the VDN/QMIX papers).
     With ``termination="survival"``, ``alive`` is the surviving share ``mean_i (1 - term_i)``
     instead: zeroing a crashed agent's utility does not stop a state-dependent bias (QMIX's
-    hypernetwork) from carrying that agent's future, which made QMIX's crashes nearly free
-    here and its ``Q_tot`` diverge (``docs/gdq-stability.md``, section 10).
+    hypernetwork) from carrying that agent's future (docs page "Design choices and evidence").
+    With a root ``("next", "terminated")`` ``[*B, 1]`` (torchrl's VMAS layout) every agent ends
+    with the team, and both masks are the team's termination.
     The loss is the PER-weighted mean of ``loss_function(y, Q_tot)``; ``|y - Q_tot|`` is
     written to ``"td_error"`` ``[*B, 1]``. The mixer's other inputs (QMIX's ``"state"``) are
-    read from the data, ``("next", ...)`` for the target.
+    read from the data, ``("next", ...)`` for the target. Inputs and ``gamma`` as every loss of
+    the package (:class:`~torchrl_gdq.objectives.common.BranchingQLossBase`); the diagnostics
+    as GDQ's, with ``global_value_mean`` the mean ``Q_tot`` and ``target_mean``/``td_abs_mean``
+    of ``y``.
 
     Args:
         agent_network: the agents' :class:`~torchrl_gdq.modules.DuelingQModule`.
@@ -53,9 +57,9 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
             torchrl's ``VDNMixer`` or ``QMixer``.
 
     Keyword Args:
-        gamma: discount. Defaults to ``0.99``.
-        agent_target: a target copy of the agent network evaluates ``u'`` (double Q);
-            ``False`` uses the online net, detached. Defaults to ``True``.
+        delay_value: target copies of the agent network and of the mixer compute the
+            bootstrap (double Q; torchrl's meaning); ``False``: the online networks, detached.
+            Defaults to ``True``.
         team_reward: ``"sum"`` (default) or ``"mean"`` of the ``G_i``.
         termination: ``"agents"`` (default: mask the terminated agents' utilities, bootstrap
             while any agent is alive) or ``"survival"`` (also scale the bootstrap by the
@@ -97,10 +101,10 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
         "loss",
         "agent_value_mean",
         "agent_value_std",
-        "global_value_mean",
         "target_mean",
         "td_abs_mean",
         "terminal_fraction",
+        "global_value_mean",
     ]
 
     mixer_network: TensorDictModule
@@ -112,8 +116,7 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
         agent_network: TensorDictModule,
         mixer_network: TensorDictModule,
         *,
-        gamma: float = 0.99,
-        agent_target: bool = True,
+        delay_value: bool = True,
         team_reward: Literal["mean", "sum"] = "sum",
         termination: Literal["agents", "survival"] = "agents",
         loss_function: str = "l2",
@@ -122,8 +125,7 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
     ):
         super().__init__(
             agent_network,
-            gamma=gamma,
-            agent_target=agent_target,
+            delay_value=delay_value,
             loss_function=loss_function,
             branch_loss="mean",  # the utility the mixer mixes
             group=group,
@@ -138,7 +140,9 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
             )
         self.team_reward = team_reward
         self.termination = termination
-        self.convert_to_functional(mixer_network, "mixer_network", create_target_params=True)
+        self.convert_to_functional(
+            mixer_network, "mixer_network", create_target_params=self.delay_value
+        )
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -169,10 +173,7 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Loss and diagnostics (a TensorDict with no batch size); writes ``"td_error"``."""
-        tr = self._transition(tensordict)
-        value, _, action_value = self._agent_outputs(
-            tensordict, self.agent_network_params, tr.action
-        )
+        tr, value, _, action_value = self._read(tensordict)
         utility = self._regressed(chosen_action_value(action_value, tr.action))  # [*B, N, 1]
         q_tot = self._mix(tensordict, utility, self.mixer_network_params)  # [*B, 1]
         nxt = self._next_values(tensordict, tr.action)
@@ -190,8 +191,6 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
         self._write_priority(tensordict, td_error.abs())
         return TensorDict(
             loss=self._distance(q_tot, target, tr.weight),
-            **self._agent_diagnostics(tr, value),
+            **self._agent_diagnostics(tr, value, target, td_error),
             global_value_mean=q_tot.detach().mean(),
-            target_mean=target.mean(),
-            td_abs_mean=td_error.abs().mean(),
         )

@@ -1,7 +1,7 @@
 """Build the pieces of a run from its config: env, networks, policy, loss, replay, schedules.
 
 Every algorithm gets the same networks, buffer, n-step, exploration and loop; only
-:func:`make_loss` differs between ``gdq``, ``qmix``, ``vdn`` and ``iql``.
+:func:`make_loss` differs between ``gdq``, ``gdq_paper``, ``qmix``, ``vdn`` and ``iql``.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from torchrl.data import (
 from torchrl.data.replay_buffers.samplers import RandomSampler
 from torchrl.envs import EnvBase
 from torchrl.modules.models.multiagent import QMixer, VDNMixer
-from torchrl.objectives import HardUpdate, LossModule, SoftUpdate
+from torchrl.objectives import HardUpdate, LossModule, SoftUpdate, ValueEstimators
 
 from torchrl_gdq.modules import (
     BranchEGreedyModule,
@@ -29,6 +29,7 @@ from torchrl_gdq.modules import (
     DuelingQModule,
     GlobalValueMixer,
     MultiAgentDuelingNet,
+    OthersMeanMixer,
 )
 from torchrl_gdq.objectives import BranchingDQNLoss, BranchingMixerDQNLoss, GDQLoss
 from torchrl_gdq.train.config import TrainConfig
@@ -235,14 +236,16 @@ def make_policy(qnet: DuelingQModule, explorer: BranchEGreedyModule | None) -> T
 def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
     """The algorithm's loss module and its target-network updater.
 
-    ``gdq``: :class:`~torchrl_gdq.objectives.GDQLoss` with a
-    :class:`~torchrl_gdq.modules.GlobalValueMixer`; ``iql``:
+    ``gdq``: :class:`~torchrl_gdq.objectives.GDQLoss` with an
+    :class:`~torchrl_gdq.modules.OthersMeanMixer`; ``gdq_paper``: with the paper's
+    :class:`~torchrl_gdq.modules.GlobalValueMixer` (two layers of 64, one value per robot or,
+    ``algo.gdq.output=joint``, one for the team); ``iql``:
     :class:`~torchrl_gdq.objectives.BranchingDQNLoss`; ``vdn`` / ``qmix``:
     :class:`~torchrl_gdq.objectives.BranchingMixerDQNLoss` over torchrl's ``VDNMixer`` /
-    ``QMixer`` (on the env's ``"state"``). The updater is torchrl's ``SoftUpdate`` (``algo.tau``)
-    or ``HardUpdate`` (``algo.hard_update_interval``) over every target network of the loss,
-    ``None`` when the loss has none (``algo.agent_target=false`` and, for GDQ,
-    ``algo.estimator_target=false``).
+    ``QMixer`` (on the env's ``"state"``). ``algo.gamma`` reaches the loss through
+    ``make_value_estimator``. The updater is torchrl's ``SoftUpdate`` (``algo.tau``) or
+    ``HardUpdate`` (``algo.hard_update_interval``) over every target network of the loss,
+    ``None`` when the loss has none (``algo.agent_target=false``).
 
     Returns:
         ``(loss_module, target_updater)``.
@@ -252,8 +255,12 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
         >>> cfg = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[32]"])
         >>> env = make_env(cfg)
         >>> loss, updater = make_loss(cfg, make_qnet(cfg, env), env)
-        >>> type(loss).__name__, type(updater).__name__, loss.global_value_weight
-        ('GDQLoss', 'SoftUpdate', 1.0)
+        >>> type(loss).__name__, type(updater).__name__, type(loss.global_value_network.module).__name__
+        ('GDQLoss', 'SoftUpdate', 'OthersMeanMixer')
+        >>> paper = load_config(overrides=["algo=gdq_paper", "env.n_robots=2"])
+        >>> loss, _ = make_loss(paper, make_qnet(paper, env), env)
+        >>> loss.global_value_network.module.per_agent, loss.estimator_fit, round(float(loss.gamma), 4)
+        (True, 'state', 0.99)
         >>> qmix_cfg = load_config(overrides=["algo=qmix", "env.n_robots=2"])
         >>> type(make_loss(qmix_cfg, make_qnet(qmix_cfg, env), env)[0]).__name__
         'BranchingMixerDQNLoss'
@@ -280,36 +287,30 @@ def make_loss(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase):
 def _make_loss_module(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase) -> LossModule:
     """The loss module of ``cfg.algo.name`` (see :func:`make_loss`)."""
     a = cfg.algo
-    common = dict(gamma=a.gamma, loss_function=a.loss_function, agent_target=a.agent_target)
-    if a.name == "gdq":
+    common = dict(loss_function=a.loss_function, delay_value=a.agent_target)
+    if a.name in ("gdq", "gdq_paper"):
+        n = cfg.env.n_robots
+        if a.name == "gdq":
+            estimator = OthersMeanMixer(n, device=cfg.device)
+        else:
+            per_agent = a.gdq.output == "per_agent"
+            estimator = GlobalValueMixer(n, per_agent=per_agent, device=cfg.device)
         mixer = TensorDictModule(
-            GlobalValueMixer(
-                cfg.env.n_robots,
-                per_agent=a.estimator_output == "per_agent",
-                residual=a.estimator_residual,
-                equivariant=a.estimator_equivariant,
-                others_only=a.estimator_others_only,
-                num_cells=a.estimator_num_cells,
-                device=cfg.device,
-            ),
-            in_keys=[(GROUP, "state_value")],
-            out_keys=["state_value"],
+            estimator, in_keys=[(GROUP, "state_value")], out_keys=["state_value"]
         )
-        return GDQLoss(
+        loss = GDQLoss(
             qnet,
             mixer,
-            global_value_weight=a.global_value_weight,
-            team_reward=a.team_reward,
-            global_termination=a.global_termination,
-            next_value_from=None if a.next_value_from == "auto" else a.next_value_from,
-            estimator_target=a.estimator_target,
-            estimator_fit=a.estimator_fit,
-            estimator_baseline=a.estimator_baseline,
+            estimator_fit=a.gdq.fit,
+            global_value_weight=a.gdq.global_value_weight,
+            team_reward=a.gdq.team_reward,
             branch_loss=a.branch_loss,
             **common,
         )
+        return loss.make_value_estimator(ValueEstimators.TD0, gamma=a.gamma)
     if a.name == "iql":
-        return BranchingDQNLoss(qnet, branch_loss=a.branch_loss, **common)
+        loss = BranchingDQNLoss(qnet, branch_loss=a.branch_loss, **common)
+        return loss.make_value_estimator(ValueEstimators.TD0, gamma=a.gamma)
     if a.name == "vdn":
         mixer_net = VDNMixer(n_agents=cfg.env.n_robots, device=cfg.device)
         in_keys = [(GROUP, "chosen_action_value")]
@@ -326,7 +327,8 @@ def _make_loss_module(cfg: TrainConfig, qnet: DuelingQModule, env: EnvBase) -> L
     termination = a.mixer_termination
     if termination == "auto":
         termination = "survival" if a.name == "qmix" else "agents"
-    return BranchingMixerDQNLoss(qnet, mixer, termination=termination, **common)
+    loss = BranchingMixerDQNLoss(qnet, mixer, termination=termination, **common)
+    return loss.make_value_estimator(ValueEstimators.TD0, gamma=a.gamma)
 
 
 def make_replay(cfg: TrainConfig, generator: torch.Generator):

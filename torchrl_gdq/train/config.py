@@ -26,8 +26,8 @@ __all__ = [
     "load_config",
     "config_to_dict",
     "config_from_dict",
-    "saved_config",
     "save_config",
+    "ALGO_PRESETS",
     "ENV_PRESETS",
 ]
 
@@ -40,7 +40,7 @@ class ConfigError(ValueError):
         ...     load_config(overrides=["algo=ppo"])
         ... except ConfigError as err:
         ...     print(err)
-        algo.name='ppo' is not allowed: expected one of ['gdq', 'qmix', 'vdn', 'iql']
+        algo.name='ppo' is not allowed: expected one of ['gdq', 'gdq_paper', 'qmix', 'vdn', 'iql']
     """
 
 
@@ -81,52 +81,49 @@ class ModelConfig:
 
 
 @dataclass
-class AlgoConfig:
-    """The learning rule. Only ``loss`` and the mixer differ between algorithms."""
+class GDQConfig:
+    """GDQ's own keys, ``algo.gdq.*``: the presets ``algo=gdq`` and ``algo=gdq_paper`` set them.
 
-    name: Literal["gdq", "qmix", "vdn", "iql"] = "gdq"
+    See the docs page "Global Dueling Q-learning" for the equations these keys choose between.
+    """
+
+    # what the estimator fits: V_G + Ã(s, a) to the robots' kind of target (action), or V_G to
+    # R + gamma^n V_G' (state, the paper)
+    fit: Literal["action", "state"] = "action"
+    global_value_weight: float = 1.0  # share w of V_G' in each robot's target (1: the paper)
+    team_reward: Literal["mean", "sum"] = "mean"  # R of a joint estimator: mean or sum of G_i
+    # algo=gdq_paper: one V_G,i per robot from its own return (the paper's bold r), or one
+    # joint V_G of the team reward (algo=gdq is per robot by construction)
+    output: Literal["per_agent", "joint"] = "per_agent"
+
+
+@dataclass
+class AlgoConfig:
+    """The learning rule. Only ``loss`` and the mixer differ between algorithms.
+
+    ``gdq``: GDQ with the navigation estimator ``V_G,i = V_i + w mean_{j != i} V_j + b``;
+    ``gdq_paper``: GDQ with the paper's estimator, an MLP of two 64-unit layers over all V_j;
+    ``qmix``, ``vdn``, ``iql``: the baselines on the same networks.
+    """
+
+    name: Literal["gdq", "gdq_paper", "qmix", "vdn", "iql"] = "gdq"
     gamma: float = 0.99
-    n_step: int = 10  # 3 learned slower (docs/gdq-stability.md)
+    n_step: int = 10  # env steps per n-step return (stopped at the robot's collision)
     loss_function: Literal["l2", "smooth_l1"] = "smooth_l1"
-    agent_target: bool = True  # per-robot target network with double-Q selection
-    # GDQ and IQL: fit the mean of the branches' Q_i^d(s, a_d) to y_i (VDN and QMIX's utility,
-    # which they always mix; +3.4 points for IQL at N=4), or every branch (Tavakoli et al.)
+    # target copies of the networks compute the bootstrap, with double-Q selection (the
+    # losses' delay_value)
+    agent_target: bool = True
+    # GDQ and IQL: fit the mean of the branches' Q_i^d(s, a_d) to y_i (the utility VDN and QMIX
+    # mix), or every branch (Tavakoli et al.)
     branch_loss: Literal["each", "mean"] = "mean"
     target_update: Literal["soft", "hard"] = "soft"
     tau: float = 0.005  # soft update rate
     hard_update_interval: int = 500  # optimisation steps between hard updates
-    # GDQ-only switches (see docs/gdq-stability.md)
-    global_value_weight: float = 1.0  # share of V_G' in the robot target (1: the paper)
-    # the estimator's output: one V_G,i per robot learned from its own return (the paper's bold r;
-    # learned fastest on navigation, docs/gdq-stability.md), or one joint V_G of the team reward
-    estimator_output: Literal["joint", "per_agent"] = "per_agent"
-    # The estimator's form. The defaults, V_G,i = V_i + a linear map of the others' mean V_j, learned
-    # best on navigation (docs/gdq-stability.md sections 12-17); the paper's, an MLP over all V_j:
-    # residual, equivariant and others_only false, num_cells [64, 64] (coop_nav's defaults).
-    # V_G = V_i (or their mean) + the estimator's MLP, whose output layer starts at zero
-    estimator_residual: bool = True
-    # one MLP shared by the robots over (V_i, mean of the others' V_j) instead of one over all V_j
-    estimator_equivariant: bool = True
-    # with both above: V_G,i = V_i + the MLP of the others' mean, the own value's weight fixed at 1
-    estimator_others_only: bool = True
-    # the estimator MLP's hidden widths ([] is one linear layer; the paper: two of 64)
-    estimator_num_cells: tuple[int, ...] = ()
-    estimator_target: bool = True  # V_G' from the estimator's target copy (the paper), or online
-    # what the estimator fits: V_G to R + gamma^n V_G' (state, the paper), or V_G + Ã(s, a) to the
-    # robots' kind of target R + gamma^n (V_G' + Ã(s', a*)) (action: no offset pulling the robot
-    # targets down while the values grow; docs/gdq-stability.md sections 20 and 23)
-    estimator_fit: Literal["state", "action"] = "action"
-    # subtract the estimator's offset at s, w (V_G,i - V_i), from each robot target: the robot
-    # regresses V_i(s) plus the estimator's TD error (docs/gdq-stability.md section 21)
-    estimator_baseline: bool = False
-    team_reward: Literal["mean", "sum"] = "mean"
-    global_termination: Literal["survival", "all", "none"] = "survival"
-    # QMIX / VDN bootstrap mask; auto: survival for QMIX (its hypernetwork bias carried crashed
-    # robots' futures, docs/gdq-stability.md section 10), agents for VDN
+    # QMIX / VDN bootstrap mask: agents (bootstrap while any robot is alive) or survival
+    # (scaled by the surviving share); auto: survival for QMIX, agents for VDN
     mixer_termination: Literal["auto", "agents", "survival"] = "auto"
-    # which agent nets give the next V_i fed to V_G' (auto: target if agent_target else online)
-    next_value_from: Literal["auto", "target", "online"] = "auto"
     mixing_embed_dim: int = 32  # QMIX
+    gdq: GDQConfig = field(default_factory=GDQConfig)
 
 
 @dataclass
@@ -238,26 +235,21 @@ class TrainConfig:
         _check_ranges(self)
 
 
-# The paper's joint state-value estimator, an MLP of two 64-unit layers over all V_j (navigation
-# trains a linear map of the others' mean instead, docs/gdq-stability.md section 17).
-PAPER_ESTIMATOR: dict[str, Any] = {
-    "algo.estimator_residual": False,
-    "algo.estimator_equivariant": False,
-    "algo.estimator_others_only": False,
-    "algo.estimator_num_cells": [64, 64],
+# What each GDQ preset sets, over the task's defaults (the user's keys win over both).
+ALGO_PRESETS: dict[str, dict[str, Any]] = {
+    "gdq": {"algo.gdq.fit": "action", "algo.gdq.output": "per_agent"},
+    "gdq_paper": {"algo.gdq.fit": "state"},
 }
 # The defaults of each task, where they differ from the dataclasses' (navigation) ones: applied
 # before a config file and the overrides, which win. coop_nav: the paper's section III-C (3
-# agents; every network 2 hidden layers of 64 tanh units; Adam's default learning rate), then
-# ours for 25-step episodes on batched VMAS worlds (benchmarks/protocols/coop_nav_vmas.yaml):
-# 150k env steps and ~4.7k updates, ~2 min at 1 torch thread on a loaded 2-core CPU. The
-# returns are large (VMAS: about -5.7 per step for a random policy): gamma 0.95 (the particle
-# envs' own, MADDPG) keeps |V| near 100 instead of 500, and an L2 TD loss (PyMARL's, whose
-# VDN/QMIX the paper ran) keeps the values' state dependence learning while their mean still
-# moves, where smooth L1 only passes the sign of every TD error.
-# The paper's tanh stays here; its VMAS values do not learn in this budget (the hidden units
-# saturate to carry the -100 offset, V's spread over states fell to 0.05), so the coop_nav
-# protocols and examples/coop_nav.py train with relu (docs/benchmarks.md).
+# agents; every network 2 hidden layers of 64 tanh units; Adam's default learning rate; GDQ with
+# the paper's estimator and one team value, the task's reward being shared), then ours for
+# 25-step episodes on batched VMAS worlds (benchmarks/protocols/coop_nav_vmas.yaml):
+# 150k env steps and ~4.7k updates. The returns are large (VMAS: about -5.7 per step for a
+# random policy): gamma 0.95 (the particle envs' own, MADDPG) keeps |V| near 100 instead of
+# 500, and an L2 TD loss (PyMARL's, whose VDN/QMIX the paper ran) keeps the values' state
+# dependence learning while their mean still moves, where smooth L1 only passes the sign of
+# every TD error. The coop_nav protocols and examples/coop_nav.py train with relu.
 ENV_PRESETS: dict[str, dict[str, Any]] = {
     "navigation": {},
     "coop_nav": {
@@ -269,9 +261,8 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
         "algo.gamma": 0.95,
         "algo.loss_function": "l2",
         "algo.n_step": 3,  # 25-step episodes; the navigation default (10) is tuned for 500-step epochs
-        "algo.estimator_output": "joint",  # the shared reward of the task: one team value
-        **PAPER_ESTIMATOR,
-        "algo.estimator_fit": "state",  # the paper's (the action fit was measured on navigation)
+        "algo.name": "gdq_paper",
+        "algo.gdq.output": "joint",  # the shared reward of the task: one team value
         "env.num_envs": 32,
         "frames_per_batch": 256,  # 8 steps of the 32 envs
         "optim.updates_per_batch": 8,  # 1 update per 32 env steps, ~8 replays per transition
@@ -303,12 +294,8 @@ _RANGES: dict[str, tuple[typing.Callable[[Any], bool], str]] = {
     "algo.n_step": (lambda v: v >= 1, "an integer >= 1"),
     "algo.tau": (lambda v: 0.0 < v <= 1.0, "a float in (0, 1]"),
     "algo.hard_update_interval": (lambda v: v >= 1, "an integer >= 1"),
-    "algo.global_value_weight": (lambda v: 0.0 <= v <= 1.0, "a float in [0, 1]"),
+    "algo.gdq.global_value_weight": (lambda v: 0.0 <= v <= 1.0, "a float in [0, 1]"),
     "algo.mixing_embed_dim": (lambda v: v >= 1, "an integer >= 1"),
-    "algo.estimator_num_cells": (
-        lambda v: all(c >= 1 for c in v),
-        "positive layer widths ([] for one linear layer)",
-    ),
     "replay.capacity": (lambda v: v >= 1, "an integer >= 1"),
     "replay.batch_size": (lambda v: v >= 1, "an integer >= 1"),
     "replay.alpha": (lambda v: v >= 0.0, "a float >= 0"),
@@ -376,22 +363,45 @@ def _check_ranges(cfg: TrainConfig) -> None:
 
 
 def _check_estimator(cfg: TrainConfig) -> None:
-    """The GDQ estimator's switches that only work together (the baselines build no estimator)."""
-    a = cfg.algo
-    if a.name != "gdq":
+    """``algo=gdq``'s estimator: one value per robot, from the others' mean value."""
+    if cfg.algo.name != "gdq":
         return
-    if a.estimator_others_only and not (a.estimator_residual and a.estimator_equivariant):
+    if cfg.algo.gdq.output != "per_agent":
         raise ConfigError(
-            "algo.estimator_others_only=true needs algo.estimator_residual=true and "
-            f"algo.estimator_equivariant=true (got {a.estimator_residual} and "
-            f"{a.estimator_equivariant}): V_G,i = V_i + one MLP of the others' mean value"
+            f"algo.gdq.output={cfg.algo.gdq.output!r} is not allowed with algo=gdq: its "
+            "estimator V_G,i = V_i + w mean_{j != i} V_j + b writes one value per robot "
+            "(expected per_agent); for one joint value use algo=gdq_paper"
         )
-    if a.estimator_equivariant and cfg.env.n_robots < 2:
+    if cfg.env.n_robots < 2:
         raise ConfigError(
-            f"algo.estimator_equivariant=true needs env.n_robots >= 2 (got {cfg.env.n_robots}): "
-            "it reads the other robots' mean value (one robot: algo.estimator_equivariant=false "
-            "algo.estimator_others_only=false)"
+            f"algo=gdq needs env.n_robots >= 2 (got {cfg.env.n_robots}): its estimator reads "
+            "the other robots' mean value; for one robot use algo=gdq_paper or algo=iql"
         )
+
+
+# Keys that are gone -> what to write instead.
+_NAVIGATION_ESTIMATOR = (
+    "the estimator is chosen by algo=gdq (V_G,i = V_i + w mean_{j != i} V_j + b) or "
+    "algo=gdq_paper (the paper's MLP of two 64-unit layers over all V_j)"
+)
+REMOVED_KEYS: dict[str, str] = {
+    "algo.estimator_residual": _NAVIGATION_ESTIMATOR,
+    "algo.estimator_equivariant": _NAVIGATION_ESTIMATOR,
+    "algo.estimator_others_only": _NAVIGATION_ESTIMATOR,
+    "algo.estimator_num_cells": _NAVIGATION_ESTIMATOR,
+    "algo.estimator_fit": "use algo.gdq.fit",
+    "algo.estimator_output": "use algo.gdq.output (algo=gdq_paper)",
+    "algo.global_value_weight": "use algo.gdq.global_value_weight",
+    "algo.team_reward": "use algo.gdq.team_reward",
+    "algo.estimator_target": (
+        "algo.agent_target switches every target network, the estimator's included"
+    ),
+    "algo.next_value_from": "the next V_i come from the target networks when algo.agent_target",
+    "algo.estimator_baseline": "the estimator's offset is no longer subtracted; drop the key",
+    "algo.global_termination": (
+        "the joint estimator's bootstrap mask is the robots' surviving share; drop the key"
+    ),
+}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -442,6 +452,8 @@ def _apply(cfg: TrainConfig, key: str, value: Any) -> None:
     obj: Any = cfg
     for i, part in enumerate(parts):
         hints = _hints(obj)
+        if part not in hints and key in REMOVED_KEYS:
+            raise ConfigError(f"config key {key!r} is gone: {REMOVED_KEYS[key]}")
         if part not in hints:
             where = ".".join(parts[:i]) or "the top level"
             raise ConfigError(
@@ -509,52 +521,16 @@ def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ())
     probe = TrainConfig()  # which env? its preset goes first, the user's keys win
     for key, value in pairs:
         _apply(probe, key, value)
+    env_preset = list(ENV_PRESETS[probe.env.name].items())
+    probe = TrainConfig()  # which algorithm, after the env's preset?
+    for key, value in [*env_preset, *pairs]:
+        _apply(probe, key, value)
+    algo_preset = list(ALGO_PRESETS.get(probe.algo.name, {}).items())
     cfg = TrainConfig()
-    for key, value in [*ENV_PRESETS[probe.env.name].items(), *pairs]:
+    for key, value in [*env_preset, *algo_preset, *pairs]:
         _apply(cfg, key, value)
     _check_ranges(cfg)
     return cfg
-
-
-# Keys added after runs had been saved without them -> the value those runs trained with.
-ADDED_KEYS: dict[str, dict[str, Any]] = {
-    "env": {
-        "lidar_encoding": "range",
-        "flat_actions": False,
-        "progress": "euclidean",
-        "reward_sharing": 0.0,
-    },
-    "algo": {
-        "estimator_output": "joint",
-        "mixer_termination": "agents",
-        "estimator_residual": False,
-        "estimator_equivariant": False,
-        "estimator_others_only": False,
-        "estimator_target": True,
-        "estimator_fit": "state",
-        "estimator_baseline": False,
-        "branch_loss": "each",
-        "estimator_num_cells": [64, 64],
-    },
-}
-
-
-def saved_config(data: dict[str, Any], overrides: typing.Sequence[str] = ()) -> TrainConfig:
-    """The config of a saved run (a checkpoint's, ``result.json``'s): :func:`config_from_dict`,
-    with every key added since the run was saved set to what the run trained with.
-
-    Examples:
-        >>> old = config_to_dict(load_config())
-        >>> del old["algo"]["estimator_output"]  # a run saved before the key existed
-        >>> saved_config(old).algo.estimator_output, load_config().algo.estimator_output
-        ('joint', 'per_agent')
-    """
-    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
-    for section, keys in ADDED_KEYS.items():
-        if isinstance(data.get(section), dict):
-            for key, value in keys.items():
-                data[section].setdefault(key, value)
-    return config_from_dict(data, overrides)
 
 
 def load_config(

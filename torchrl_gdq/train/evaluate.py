@@ -101,10 +101,10 @@ def load_trained(checkpoint: str | Path, device: str | None = None):
     """
     from torchrl_gdq.train import builders
     from torchrl_gdq.train.checkpoint import load_checkpoint
-    from torchrl_gdq.train.config import saved_config
+    from torchrl_gdq.train.config import config_from_dict
 
     state, _ = load_checkpoint(checkpoint)
-    cfg = saved_config(state["config"], [f"device={device}"] if device else [])
+    cfg = config_from_dict(state["config"], [f"device={device}"] if device else [])
     env = builders.make_env(cfg, train=False)
     qnet = builders.make_qnet(cfg, env)
     loss, _ = builders.make_loss(cfg, qnet, env)

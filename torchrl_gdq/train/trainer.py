@@ -20,7 +20,7 @@ from torchrl.collectors import Collector
 
 from torchrl_gdq.train import builders
 from torchrl_gdq.train.checkpoint import load_checkpoint, prune_checkpoints, save_checkpoint
-from torchrl_gdq.train.config import TrainConfig, config_to_dict, save_config, saved_config
+from torchrl_gdq.train.config import TrainConfig, config_from_dict, config_to_dict, save_config
 from torchrl_gdq.train.evaluate import evaluate
 from torchrl_gdq.train.logs import RunLogger
 from torchrl_gdq.train.metrics import make_task_metrics
@@ -119,7 +119,7 @@ class Trainer:
     def resume(cls, run_dir: str | Path) -> Trainer:
         """Rebuild the run in ``run_dir`` from its latest checkpoint."""
         state, buffer_dir = load_checkpoint(run_dir)
-        trainer = cls(saved_config(state["config"]), run_dir)
+        trainer = cls(config_from_dict(state["config"]), run_dir)
         trainer.load_state_dict(state, buffer_dir)
         return trainer
 
@@ -227,7 +227,7 @@ class Trainer:
     def _update(self) -> dict[str, float]:
         sample = self.buffer.sample().to(self.device)
         out = self.loss_module(sample)
-        loss = sum(v for k, v in out.items() if k.startswith("loss"))
+        loss = out["loss"]
         if not torch.isfinite(loss):
             path = self.save("ckpt-before-nonfinite")
             raise NonFiniteLossError(
