@@ -6,7 +6,7 @@ import pytest
 import torch
 from tensordict.nn import TensorDictModule
 from torchrl.modules.models.multiagent import QMixer, VDNMixer
-from torchrl.objectives import SoftUpdate
+from torchrl.objectives import SoftUpdate, ValueEstimators
 
 from torchrl_gdq import (
     BranchingDQNLoss,
@@ -33,7 +33,7 @@ def _set_stub_target(loss, D):
 
 
 @pytest.mark.parametrize(
-    "D, agent_target, steps, weight, loss_function, branch_loss",
+    "D, delay_value, steps, weight, loss_function, branch_loss",
     [
         (1, True, None, None, "l2", "each"),
         (2, True, [[3], [1], [2]], [0.5, 1.0, 0.25], "l2", "each"),
@@ -42,7 +42,7 @@ def _set_stub_target(loss, D):
     ],
 )
 def test_iql_matches_hand_computation(
-    D, agent_target, steps, weight, loss_function, branch_loss, stub_qnet, make_batch, hand
+    D, delay_value, steps, weight, loss_function, branch_loss, stub_qnet, make_batch, hand
 ):
     data = make_batch(
         B,
@@ -56,12 +56,11 @@ def test_iql_matches_hand_computation(
     )
     loss = BranchingDQNLoss(
         stub_qnet(D, K),
-        gamma=GAMMA,
-        agent_target=agent_target,
+        delay_value=delay_value,
         loss_function=loss_function,
         branch_loss=branch_loss,
-    )
-    target = _set_stub_target(loss, D) if agent_target else None
+    ).make_value_estimator(ValueEstimators.TD0, gamma=GAMMA)
+    target = _set_stub_target(loss, D) if delay_value else None
     agents = hand.agents(data, D, K, target)
     G, alive, disc, w = hand.transition(data, GAMMA)
     losses, prio = [], []
@@ -120,8 +119,8 @@ def test_mixer_losses_match_hand_computation(
             out_keys=["chosen_action_value"],
         )
     loss = BranchingMixerDQNLoss(
-        stub_qnet(D, K), net, gamma=GAMMA, team_reward=team_reward, termination=termination
-    )
+        stub_qnet(D, K), net, team_reward=team_reward, termination=termination
+    ).make_value_estimator(ValueEstimators.TD0, gamma=GAMMA)
     target = _set_stub_target(loss, D)
     with torch.no_grad():  # a target mixer different from the online one
         for p in loss.target_mixer_network_params.values(True, True):
@@ -179,6 +178,11 @@ def test_iql_equals_gdq_without_global_value(make_batch):
     iql = BranchingDQNLoss(_real_net())
     gdq_data, iql_data = data.clone(), data.clone()
     torch.testing.assert_close(gdq(gdq_data)["loss_agents"], iql(iql_data)["loss"])
+    gdq = GDQLoss(_real_net(), mixer, global_value_weight=0.0)
+    iql = BranchingDQNLoss(_real_net())
+    gdq_out, iql_out = gdq(data.clone()), iql(data.clone())
+    for key in ("target_mean", "td_abs_mean", "agent_value_mean", "terminal_fraction"):
+        torch.testing.assert_close(gdq_out[key], iql_out[key])
     torch.testing.assert_close(gdq_data["td_error"], iql_data["td_error"])
 
 

@@ -3,6 +3,7 @@
 import pytest
 import torch
 
+from torchrl_gdq import GlobalValueMixer, OthersMeanMixer
 from torchrl_gdq.train.config import (
     ConfigError,
     TrainConfig,
@@ -103,11 +104,13 @@ def test_coop_nav_brings_the_papers_defaults(tmp_path, how):
     assert cfg.model.stream_cells == 0 and cfg.optim.lr == 1e-3
     # the protocol's settings where the task differs from navigation (the lr now coincides)
     assert (cfg.algo.gamma, cfg.algo.loss_function, cfg.algo.n_step) == (0.95, "l2", 3)
-    assert cfg.algo.estimator_output == "joint" and cfg.env.num_envs == 32
+    # GDQ with the paper's estimator and one team value for the task's shared reward
+    assert (cfg.algo.name, cfg.algo.gdq.output, cfg.algo.gdq.fit) == ("gdq_paper", "joint", "state")
+    assert cfg.env.num_envs == 32
     nav = load_config()
     assert nav.env.n_robots == 4 and nav.model.num_cells == (128, 128)
     assert (nav.algo.gamma, nav.algo.loss_function, nav.algo.n_step) == (0.99, "smooth_l1", 10)
-    assert nav.algo.estimator_output == "per_agent" and nav.env.num_envs == 16
+    assert (nav.algo.name, nav.algo.gdq.output) == ("gdq", "per_agent") and nav.env.num_envs == 16
 
 
 def test_explicit_keys_beat_the_env_preset(tmp_path):
@@ -119,7 +122,7 @@ def test_explicit_keys_beat_the_env_preset(tmp_path):
 
 
 def test_chosen_training_defaults_are_pinned():
-    """The defaults chosen by the stability study (docs/gdq-stability.md): a change must be a
+    """The chosen defaults (docs page "Design choices and evidence"): a change must be a
     decision, made with new measurements, not an accident."""
     from torchrl_gdq.train import builders
 
@@ -127,8 +130,13 @@ def test_chosen_training_defaults_are_pinned():
     a, r, o, e = cfg.algo, cfg.replay, cfg.optim, cfg.exploration
     assert (a.name, a.gamma, a.n_step, a.loss_function) == ("gdq", 0.99, 10, "smooth_l1")
     assert (a.agent_target, a.target_update, a.tau) == (True, "soft", 0.005)
-    assert (a.global_value_weight, a.team_reward, a.global_termination) == (1.0, "mean", "survival")
-    assert (a.estimator_output, a.next_value_from) == ("per_agent", "auto")
+    g = a.gdq
+    assert (g.global_value_weight, g.team_reward, g.output, g.fit) == (
+        1.0,
+        "mean",
+        "per_agent",
+        "action",
+    )
     assert (r.prioritized, r.alpha, r.beta_start, r.beta_end) == (True, 0.6, 0.4, 1.0)
     assert (o.lr, o.grad_clip, o.lr_schedule, o.updates_per_batch) == (1e-3, 10.0, "constant", 4)
     assert (e.eps_start, e.eps_end, e.anneal_frames) == (1.0, 0.01, 60_000)
@@ -136,33 +144,25 @@ def test_chosen_training_defaults_are_pinned():
     assert cfg.env.lidar_encoding == "inverse"
     # progress paid along the shortest path round obstacles (the paper: the straight line)
     assert (cfg.env.progress, cfg.env.reward_sharing) == ("geodesic", 0.0)
-    # V_G,i = V_i + a linear map of the others' mean V_j (the paper: an MLP over all V_j)
-    assert (a.estimator_residual, a.estimator_equivariant, a.estimator_target) == (True, True, True)
-    assert a.estimator_others_only and a.estimator_num_cells == ()
     assert a.branch_loss == "mean"  # the branches' mean fitted to y_i (not every branch)
-    assert a.estimator_fit == "action"  # V_G + Ã(s, a) to the robots' kind of target
-    assert not a.estimator_baseline  # the robot target bootstraps on V_G' alone (the paper)
     small = load_config(overrides=["env.n_robots=2", "env.num_envs=2", "model.num_cells=[8]"])
     env = builders.make_env(small)
     loss, _ = builders.make_loss(small, builders.make_qnet(small, env), env)
     assert loss.global_value_weight == 1.0 and loss.team_reward == "mean"
-    mixer = loss.global_value_network.module
-    assert mixer.per_agent and mixer.others_only  # one V_G,i per robot, from the others' mean
-    assert len(mixer.net) == 1 and mixer.net[0].in_features == 1  # one linear layer
-    assert loss.global_termination == "survival" and loss.next_value_from == "target"
-    assert loss.agent_target and loss.branch_loss == "mean" and loss.estimator_fit == "action"
-    assert not loss.estimator_baseline
+    # V_G,i = V_i + w mean_{j != i} V_j + b (the paper: an MLP over all V_j, algo=gdq_paper)
+    assert isinstance(loss.global_value_network.module, OthersMeanMixer)
+    assert loss.delay_value and loss.branch_loss == "mean" and loss.estimator_fit == "action"
+    assert loss.gamma.item() == pytest.approx(0.99)
     iql = load_config(overrides=["algo=iql", "env.n_robots=2"])
     assert builders.make_loss(iql, builders.make_qnet(iql, env), env)[0].branch_loss == "mean"
     # coop_nav keeps the paper's estimator: one joint V_G from an MLP over all V_j
-    coop = load_config(overrides=["env=coop_nav"]).algo
-    assert (coop.estimator_residual, coop.estimator_equivariant, coop.estimator_others_only) == (
-        False,
-        False,
-        False,
-    )
-    assert (coop.estimator_num_cells, coop.estimator_output) == ((64, 64), "joint")
-    assert coop.estimator_fit == "state"  # the paper's fit (the action fit is navigation's)
+    coop = load_config(overrides=["env=coop_nav", "env.n_robots=2", "model.num_cells=[8]"])
+    loss = builders.make_loss(coop, builders.make_qnet(coop, env), env)[0]
+    mixer = loss.global_value_network.module
+    assert isinstance(mixer, GlobalValueMixer) and not mixer.per_agent
+    widths = [m.out_features for m in mixer.net if isinstance(m, torch.nn.Linear)]
+    assert widths == [64, 64, 1] and loss.estimator_fit == "state"
+    assert loss.gamma.item() == pytest.approx(0.95)
     for algo, termination in (("qmix", "survival"), ("vdn", "agents")):
         mixed = load_config(overrides=[f"algo={algo}", "env.n_robots=2", "env.num_envs=2"])
         assert mixed.algo.mixer_termination == "auto"
@@ -170,56 +170,66 @@ def test_chosen_training_defaults_are_pinned():
         assert loss.termination == termination
 
 
-def test_estimator_switch_combinations_are_checked():
-    with pytest.raises(ConfigError, match="needs algo.estimator_residual=true and") as err:
-        load_config(overrides=["algo.estimator_equivariant=false"])  # others_only by default
-    assert "(got True and False)" in str(err.value)
-    with pytest.raises(ConfigError, match=r"needs env.n_robots >= 2 \(got 1\)") as err:
-        load_config(overrides=["env.n_robots=1"])  # the defaults read the others' mean
-    assert "algo.estimator_equivariant=false algo.estimator_others_only=false" in str(err.value)
-    one = ["env.n_robots=1", "algo.estimator_equivariant=false", "algo.estimator_others_only=false"]
-    assert load_config(overrides=one).env.n_robots == 1  # the fix the message names works
-    # the baselines build no estimator: its switches do not stop them
-    iql = load_config(overrides=["algo=iql", "algo.estimator_equivariant=true", "env.n_robots=1"])
-    assert iql.algo.name == "iql" and iql.env.n_robots == 1
-
-
-def test_estimator_switches_reach_the_loss():
+@pytest.mark.parametrize(
+    "overrides, name, per_agent, fit",
+    [
+        ([], "OthersMeanMixer", True, "action"),
+        (["algo=gdq_paper"], "GlobalValueMixer", True, "state"),
+        (["algo=gdq_paper", "algo.gdq.output=joint"], "GlobalValueMixer", False, "state"),
+        (["algo=gdq", "algo.gdq.fit=state"], "OthersMeanMixer", True, "state"),
+        (["algo=gdq_paper", "algo.gdq.fit=action"], "GlobalValueMixer", True, "action"),
+    ],
+)
+def test_gdq_presets_and_their_keys_reach_the_loss(overrides, name, per_agent, fit):
     from torchrl_gdq.train import builders
 
-    cfg = load_config(
-        overrides=[
-            "env.n_robots=3",
-            "env.num_envs=2",
-            "model.num_cells=[8]",
-            "algo.estimator_equivariant=true",
-            "algo.estimator_residual=true",
-            "algo.estimator_others_only=true",
-            "algo.estimator_target=false",
-        ]
-    )
+    small = ["env.n_robots=3", "env.num_envs=2", "model.num_cells=[8]", "algo.agent_target=false"]
+    cfg = load_config(overrides=[*small, "algo.gdq.global_value_weight=0.25", *overrides])
     env = builders.make_env(cfg)
     loss, updater = builders.make_loss(cfg, builders.make_qnet(cfg, env), env)
     mixer = loss.global_value_network.module
-    assert mixer.equivariant and mixer.residual and mixer.per_agent and mixer.others_only
-    assert not loss.estimator_target and updater._target_names == ["target_agent_network_params"]
+    assert type(mixer).__name__ == name and loss.estimator_fit == fit
+    out = mixer(torch.zeros(5, 3, 1))
+    assert out.shape == ((5, 3, 1) if per_agent else (5, 1))
+    assert loss.global_value_weight == 0.25 and not loss.delay_value and updater is None
+    if name == "GlobalValueMixer":
+        assert [m.out_features for m in mixer.net if isinstance(m, torch.nn.Linear)][:2] == [64, 64]
 
 
-def test_estimator_widths_reach_the_mixer():
-    from torchrl_gdq.train import builders
+def test_gdq_preset_limits_are_named():
+    with pytest.raises(ConfigError, match="algo.gdq.output='joint' is not allowed with algo=gdq"):
+        load_config(overrides=["algo.gdq.output=joint"])
+    with pytest.raises(ConfigError, match=r"algo=gdq needs env.n_robots >= 2 \(got 1\)"):
+        load_config(overrides=["env.n_robots=1"])
+    assert load_config(overrides=["algo=gdq_paper", "env.n_robots=1"]).env.n_robots == 1
+    # the baselines build no estimator: GDQ's limits do not stop them
+    assert load_config(overrides=["algo=iql", "env.n_robots=1"]).env.n_robots == 1
+    # on coop_nav, algo=gdq brings its own per-robot output over the task's joint one
+    assert load_config(overrides=["env=coop_nav", "algo=gdq"]).algo.gdq.output == "per_agent"
 
-    def widths(cells: str) -> list[int]:
-        cfg = load_config(
-            overrides=["env.n_robots=2", "env.num_envs=2", f"algo.estimator_num_cells={cells}"]
-        )
-        env = builders.make_env(cfg)
-        loss, _ = builders.make_loss(cfg, builders.make_qnet(cfg, env), env)
-        net = loss.global_value_network.module.net
-        return [layer.out_features for layer in net if isinstance(layer, torch.nn.Linear)]
 
-    # the defaults' estimator is shared by the robots: one output, V_G,i for each robot in turn
-    assert widths("[64, 64]") == [64, 64, 1] and load_config().algo.estimator_num_cells == ()
-    assert widths("[8]") == [8, 1]
-    assert widths("[]") == [1]  # one linear layer
-    with pytest.raises(ConfigError, match=r"algo.estimator_num_cells=\(8, 0\) is not allowed"):
-        load_config(overrides=["algo.estimator_num_cells=[8, 0]"])
+@pytest.mark.parametrize(
+    "key, value, fragment",
+    [
+        ("algo.estimator_residual", "true", "algo=gdq"),
+        ("algo.estimator_equivariant", "false", "algo=gdq_paper"),
+        ("algo.estimator_others_only", "true", "algo=gdq"),
+        ("algo.estimator_num_cells", "[64, 64]", "algo=gdq_paper"),
+        ("algo.estimator_fit", "state", "algo.gdq.fit"),
+        ("algo.estimator_output", "joint", "algo.gdq.output"),
+        ("algo.global_value_weight", "0.5", "algo.gdq.global_value_weight"),
+        ("algo.team_reward", "sum", "algo.gdq.team_reward"),
+        ("algo.estimator_target", "false", "algo.agent_target"),
+        ("algo.next_value_from", "online", "algo.agent_target"),
+        ("algo.estimator_baseline", "true", "drop the key"),
+        ("algo.global_termination", "all", "surviving share"),
+    ],
+)
+def test_old_keys_are_refused_with_the_new_spelling(key, value, fragment, tmp_path):
+    with pytest.raises(ConfigError, match=f"config key '{key}' is gone") as err:
+        load_config(overrides=[f"{key}={value}"])
+    assert fragment in str(err.value)
+    path = tmp_path / "old.yaml"  # an old run's config file: the same message
+    path.write_text(f"algo:\n  {key.split('.')[1]}: {value}\n")
+    with pytest.raises(ConfigError, match=f"config key '{key}' is gone"):
+        load_config(path)

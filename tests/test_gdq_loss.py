@@ -1,4 +1,4 @@
-"""GDQLoss against numbers computed by hand from the equations (DESIGN.md sec. 4)."""
+"""GDQLoss against numbers computed by hand from the equations (the paper, section III)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,14 @@ from tensordict.nn import TensorDictModule
 from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 from torchrl.objectives import HardUpdate, SoftUpdate, ValueEstimators
 
-from torchrl_gdq import DuelingQModule, GDQLoss, GlobalValueMixer, MultiAgentDuelingNet
+from torchrl_gdq import (
+    BranchingDQNLoss,
+    DuelingQModule,
+    GDQLoss,
+    GlobalValueMixer,
+    MultiAgentDuelingNet,
+    OthersMeanMixer,
+)
 
 pytestmark = pytest.mark.filterwarnings("ignore:No target network updater")
 
@@ -21,21 +28,19 @@ EST_TARGET = ([0.7, 0.2], -0.1)
 
 def reference(data: TensorDict, D: int, case: dict, hand) -> dict:
     """GDQ's losses and priorities, scalar by scalar, from the equations."""
-    target = (2.0, TARGET_A_SCALE[:D]) if case["agent_target"] else None
+    target = (2.0, TARGET_A_SCALE[:D]) if case["delay_value"] else None
     agents = hand.agents(data, D, K, target)
     G, alive, disc, weight = hand.transition(data, GAMMA)
     w, lf = case["w"], case["loss_function"]
-    v_key = "v_next" if case["next_value_from"] == "target" else "v_next_online"
-    est_next = EST_TARGET if case["estimator_target"] else EST_ONLINE
+    v_key = "v_next" if case["delay_value"] else "v_next_online"
+    est_next = EST_TARGET if case["delay_value"] else EST_ONLINE
 
     agent_losses, global_losses, priorities, targets = [], [], [], []
     for b, row in enumerate(agents):
         vg_next = sum(c * a[v_key] for c, a in zip(est_next[0], row, strict=True)) + est_next[1]
         vg = sum(c * a["v"] for c, a in zip(EST_ONLINE[0], row, strict=True)) + EST_ONLINE[1]
         y = [
-            G[b][i]
-            + disc[b] * alive[b][i] * (w * vg_next + (1 - w) * a[v_key] + a["adv_next"])
-            - (w * (vg - a["v"]) if case["baseline"] else 0.0)  # the offset at s, unmasked
+            G[b][i] + disc[b] * alive[b][i] * (w * vg_next + (1 - w) * a[v_key] + a["adv_next"])
             for i, a in enumerate(row)
         ]
         fitted = (lambda a: a["q"]) if case["branch"] == "each" else (lambda a: [sum(a["q"]) / D])
@@ -46,9 +51,7 @@ def reference(data: TensorDict, D: int, case: dict, hand) -> dict:
             max(abs_tds) if case["priority"] == "max" else sum(abs_tds) / len(abs_tds)
         )
         targets += y
-        mask = {"survival": sum(alive[b]) / N, "all": max(alive[b]), "none": 1.0}[
-            case["termination"]
-        ]
+        mask = sum(alive[b]) / N  # the surviving share
         team = (lambda x: sum(x) / N) if case["team"] == "mean" else sum
         y_c = team(G[b]) + disc[b] * mask * vg_next
         if case["fit"] == "action":  # the agents' advantages, masked by their own termination
@@ -60,7 +63,7 @@ def reference(data: TensorDict, D: int, case: dict, hand) -> dict:
         "loss_agents": sum(wb * lb for wb, lb in zip(weight, agent_losses, strict=True)) / wsum,
         "loss_global": sum(wb * lb for wb, lb in zip(weight, global_losses, strict=True)) / wsum,
         "td_error": [[p] for p in priorities],
-        "agent_target_mean": sum(targets) / len(targets),
+        "target_mean": sum(targets) / len(targets),
     }
 
 
@@ -68,27 +71,21 @@ def _gdq(stub_qnet, linear_mixer, D: int, case: dict) -> GDQLoss:
     loss = GDQLoss(
         stub_qnet(D, K),
         linear_mixer(N, ("agents", "state_value"), "state_value"),
-        gamma=GAMMA,
-        agent_target=case["agent_target"],
-        next_value_from=case["next_value_from"],
-        estimator_target=case["estimator_target"],
+        delay_value=case["delay_value"],
         estimator_fit=case["fit"],
-        estimator_baseline=case["baseline"],
         global_value_weight=case["w"],
         team_reward=case["team"],
-        global_termination=case["termination"],
         loss_function=case["loss_function"],
         priority_reduction=case["priority"],
         branch_loss=case["branch"],
-    )
+    ).make_value_estimator(ValueEstimators.TD0, gamma=GAMMA)
     est = loss.global_value_network_params["module"]
     est["coef"].data.copy_(torch.tensor(EST_ONLINE[0]))
     est["bias"].data.fill_(EST_ONLINE[1])
-    if case["estimator_target"]:
+    if case["delay_value"]:
         est_t = loss.target_global_value_network_params["module"]
         est_t["coef"].data.copy_(torch.tensor(EST_TARGET[0]))
         est_t["bias"].data.fill_(EST_TARGET[1])
-    if case["agent_target"]:
         tgt = loss.target_agent_network_params["module"]
         tgt["v_scale"].data.fill_(2.0)
         tgt["a_scale"].data.copy_(torch.tensor(TARGET_A_SCALE[:D]))
@@ -98,17 +95,13 @@ def _gdq(stub_qnet, linear_mixer, D: int, case: dict) -> GDQLoss:
 SOME_TERMINAL = torch.tensor([[[False], [True]], [[False], [False]], [[True], [False]]])
 ALL_TERMINAL = torch.tensor([[[True], [True]], [[False], [True]], [[False], [False]]])
 BASE = dict(
-    agent_target=True,
-    next_value_from=None,
-    estimator_target=True,
+    delay_value=True,
     w=1.0,
     team="mean",
-    termination="survival",
     loss_function="l2",
     priority="mean",
     branch="each",
     fit="state",
-    baseline=False,
     terminated=None,
     steps=None,
     weight=None,
@@ -117,22 +110,17 @@ CASES = {
     "D1-paper-defaults": dict(D=1),
     "D2-paper-defaults": dict(D=2),
     "D2-terminal-n3": dict(D=2, terminated=SOME_TERMINAL, steps=[[3], [1], [3]]),
-    "D2-no-agent-target-all": dict(
-        D=2, terminated=ALL_TERMINAL, steps=[[3], [3], [2]], agent_target=False, termination="all"
+    "D2-no-delay-all-terminal": dict(
+        D=2, terminated=ALL_TERMINAL, steps=[[3], [3], [2]], delay_value=False
     ),
-    "D1-no-agent-target-unmasked-sum": dict(
-        D=1,
-        terminated=SOME_TERMINAL,
-        steps=[[3], [3], [3]],
-        agent_target=False,
-        termination="none",
-        team="sum",
+    "D1-no-delay-sum": dict(
+        D=1, terminated=SOME_TERMINAL, steps=[[3], [3], [3]], delay_value=False, team="sum"
     ),
-    "D2-half-online-V-huber-PER-max": dict(
+    "D2-half-online-huber-PER-max": dict(
         D=2,
         terminated=SOME_TERMINAL,
         w=0.5,
-        next_value_from="online",
+        delay_value=False,
         loss_function="smooth_l1",
         weight=[0.2, 1.0, 0.5],
         priority="max",
@@ -140,7 +128,6 @@ CASES = {
     "D2-half-target-V-PER": dict(
         D=2, terminated=ALL_TERMINAL, steps=[[3], [1], [3]], w=0.5, weight=[1.0, 0.3, 0.6]
     ),
-    "D2-online-estimator-terminal": dict(D=2, terminated=SOME_TERMINAL, estimator_target=False),
     "D2-branch-mean-terminal-huber-PER-max": dict(
         D=2,
         terminated=SOME_TERMINAL,
@@ -150,7 +137,7 @@ CASES = {
         weight=[0.2, 1.0, 0.5],
         priority="max",
     ),
-    "D1-all-n3": dict(D=1, terminated=ALL_TERMINAL, steps=[[3], [3], [3]], termination="all"),
+    "D1-all-n3": dict(D=1, terminated=ALL_TERMINAL, steps=[[3], [3], [3]]),
     "D2-fit-action-terminal-n3": dict(
         D=2, terminated=SOME_TERMINAL, steps=[[3], [1], [3]], fit="action"
     ),
@@ -159,21 +146,11 @@ CASES = {
         terminated=ALL_TERMINAL,
         fit="action",
         team="sum",
-        termination="all",
         loss_function="smooth_l1",
         weight=[1.0, 0.3, 0.6],
     ),
-    "D2-baseline-terminal-n3": dict(
-        D=2, terminated=SOME_TERMINAL, steps=[[3], [1], [3]], baseline=True
-    ),
-    "D2-baseline-half-fit-action-all-PER": dict(
-        D=2,
-        terminated=ALL_TERMINAL,
-        baseline=True,
-        w=0.5,
-        fit="action",
-        termination="all",
-        weight=[0.2, 1.0, 0.5],
+    "D2-half-fit-action-all-PER": dict(
+        D=2, terminated=ALL_TERMINAL, w=0.5, fit="action", weight=[0.2, 1.0, 0.5]
     ),
 }
 
@@ -182,25 +159,23 @@ CASES = {
 def test_gdq_matches_hand_computation(name, stub_qnet, linear_mixer, make_batch, hand):
     case = {**BASE, **CASES[name]}
     D = case.pop("D")
-    if case["next_value_from"] is None:
-        case["next_value_from"] = "target" if case["agent_target"] else "online"
     steps = None if case["steps"] is None else torch.tensor(case["steps"])
     weight = None if case["weight"] is None else torch.tensor(case["weight"])
     data = make_batch(B, N, D, K, terminated=case["terminated"], steps=steps, weight=weight, seed=3)
     loss = _gdq(stub_qnet, linear_mixer, D, case)
     out = loss(data)
     ref = reference(data, D, case, hand)
-    for key in ("loss_agents", "loss_global", "agent_target_mean"):
+    for key in ("loss_agents", "loss_global", "target_mean"):
         assert out[key].item() == pytest.approx(ref[key], rel=1e-5, abs=1e-6), key
+    assert out["loss"].item() == pytest.approx(ref["loss_agents"] + ref["loss_global"], rel=1e-5)
     torch.testing.assert_close(data["td_error"], torch.tensor(ref["td_error"]))
 
 
 def test_double_q_target_differs_from_online(stub_qnet, linear_mixer, make_batch):
     """The hand-set target copy must matter: otherwise the reference tests above prove little."""
     data = make_batch(B, N, 2, K, seed=3)
-    case = {**BASE, "next_value_from": "target"}
-    with_target = _gdq(stub_qnet, linear_mixer, 2, case)(data.clone())["loss_agents"]
-    case = {**BASE, "agent_target": False, "next_value_from": "online"}
+    with_target = _gdq(stub_qnet, linear_mixer, 2, BASE)(data.clone())["loss_agents"]
+    case = {**BASE, "delay_value": False}
     without = _gdq(stub_qnet, linear_mixer, 2, case)(data.clone())["loss_agents"]
     assert not torch.isclose(with_target, without)
 
@@ -209,17 +184,12 @@ PER_AGENT_ONLINE = ([[1.0, -0.5], [0.25, 2.0]], [0.3, -0.2])  # V_G,i = sum_j W_
 PER_AGENT_TARGET = ([[0.7, 0.2], [-0.4, 0.9]], [-0.1, 0.05])
 
 
-@pytest.mark.parametrize(
-    "w, fit, baseline",
-    [(1.0, "state", False), (0.5, "state", False), (0.5, "action", False), (0.5, "action", True)],
-)
-def test_per_agent_estimator_matches_hand_computation(
-    w, fit, baseline, stub_qnet, make_batch, hand
-):
-    """One V_G,i per agent: y_i = G_i + g^n (1-t_i)(w V_G,i' + (1-w) V_i' + Ã_i'), less
-    w (V_G,i - V_i) with ``baseline``; y_c,i = G_i + g^n (1-t_i) V_G,i' fitted by V_G,i
-    (``fit="state"``), or y_c,i = G_i + g^n (1-t_i)(V_G,i' + Ã_i') by V_G,i + Ã_i(s, a)
-    (``"action"``); team_reward and global_termination play no part."""
+@pytest.mark.parametrize("w, fit", [(1.0, "state"), (0.5, "state"), (0.5, "action")])
+def test_per_agent_estimator_matches_hand_computation(w, fit, stub_qnet, make_batch, hand):
+    """One V_G,i per agent: y_i = G_i + g^n (1-t_i)(w V_G,i' + (1-w) V_i' + Ã_i');
+    y_c,i = G_i + g^n (1-t_i) V_G,i' fitted by V_G,i (``fit="state"``), or
+    y_c,i = G_i + g^n (1-t_i)(V_G,i' + Ã_i') by V_G,i + Ã_i(s, a) (``"action"``);
+    team_reward plays no part."""
     D = 2
     steps, weight = torch.tensor([[3], [1], [2]]), torch.tensor([0.2, 1.0, 0.5])
     data = make_batch(B, N, D, K, terminated=SOME_TERMINAL, steps=steps, weight=weight, seed=4)
@@ -227,13 +197,10 @@ def test_per_agent_estimator_matches_hand_computation(
     loss = GDQLoss(
         stub_qnet(D, K),
         TensorDictModule(estimator, [("agents", "state_value")], ["state_value"]),
-        gamma=GAMMA,
         global_value_weight=w,
         team_reward="sum",  # ignored with one value per agent
-        global_termination="none",
         estimator_fit=fit,
-        estimator_baseline=baseline,
-    )
+    ).make_value_estimator(ValueEstimators.TD0, gamma=GAMMA)
     for params, (W, bias) in (
         (loss.global_value_network_params, PER_AGENT_ONLINE),
         (loss.target_global_value_network_params, PER_AGENT_TARGET),
@@ -262,8 +229,6 @@ def test_per_agent_estimator_matches_hand_computation(
                 w * vg_next + (1 - w) * a["v_next"] + a["adv_next"]
             )
             fitted = lin(*PER_AGENT_ONLINE, v_now, i)
-            if baseline:
-                y -= w * (fitted - a["v"])
             per_agent += [(y - q) ** 2 for q in a["q"]]
             y_c = G[b][i] + disc[b] * alive[b][i] * vg_next
             if fit == "action":
@@ -293,56 +258,77 @@ def test_estimator_output_of_another_shape_is_named(stub_qnet, linear_mixer, mak
         GlobalValueMixer(3, per_agent=True)(torch.zeros(4, 2, 1))
 
 
-def _real_loss(n_agents=3, D=2, F=6, per_agent=False, residual=False, **kwargs) -> GDQLoss:
+def _real_loss(n_agents=3, D=2, F=6, estimator="paper", **kwargs) -> GDQLoss:
+    """GDQ on real networks: the paper's joint estimator, one per agent, or OthersMeanMixer."""
     torch.manual_seed(0)
     qnet = DuelingQModule(MultiAgentDuelingNet(F, n_agents, D, K))
-    mixer = TensorDictModule(
-        GlobalValueMixer(n_agents, per_agent=per_agent, residual=residual),
-        in_keys=[("agents", "state_value")],
-        out_keys=["state_value"],
-    )
-    return GDQLoss(qnet, mixer, **{"gamma": GAMMA, **kwargs})
+    module = {
+        "paper": lambda: GlobalValueMixer(n_agents),
+        "paper_per_agent": lambda: GlobalValueMixer(n_agents, per_agent=True),
+        "others_mean": lambda: OthersMeanMixer(n_agents),
+    }[estimator]()
+    mixer = TensorDictModule(module, in_keys=[("agents", "state_value")], out_keys=["state_value"])
+    return GDQLoss(qnet, mixer, **kwargs).make_value_estimator(ValueEstimators.TD0, gamma=GAMMA)
 
 
 def _grads(loss_value, params):
     return torch.autograd.grad(loss_value, list(params), retain_graph=True, allow_unused=True)
 
 
-@pytest.mark.parametrize("per_agent", [False, True])
-def test_agent_and_estimator_losses_do_not_cross(per_agent, make_batch):
-    loss = _real_loss(per_agent=per_agent)
-    data = make_batch(8, 3, 2, K, obs_features=6, terminated=torch.rand(8, 3, 1) < 0.3)
-    out = loss(data)
-    agent_params = list(loss.agent_network_params.values(True, True))
-    est_params = list(loss.global_value_network_params.values(True, True))
-    assert all(g is None for g in _grads(out["loss_agents"], est_params))
-    assert all(g is None for g in _grads(out["loss_global"], agent_params))
-    assert any(
-        g is not None and g.abs().sum() > 0 for g in _grads(out["loss_agents"], agent_params)
-    )
-    assert any(g is not None and g.abs().sum() > 0 for g in _grads(out["loss_global"], est_params))
+def _nonzero(grads) -> bool:
+    return any(g is not None and g.abs().sum() > 0 for g in grads)
 
 
-def test_residual_estimator_starts_with_the_independent_target(make_batch):
-    """With ``residual=True`` and one output per robot, V_G,i' = V_i' before any update: the
-    robot loss equals the one with no share of V_G' (w = 0, independent DDQN)."""
+@pytest.mark.parametrize("estimator", ["paper", "paper_per_agent", "others_mean"])
+def test_loss_is_the_sum_and_its_parts_do_not_cross(estimator, make_batch):
+    """``loss`` = ``loss_agents + loss_global`` (the parts detached); the estimator's part sends
+    no gradient into the agents (at w = 0 the agents' gradient is IQL's) and the agents' part
+    none into the estimator (the estimator's gradient does not depend on w, even bootstrapping
+    on its online weights)."""
     data = make_batch(8, 3, 2, K, obs_features=6, terminated=torch.rand(8, 3, 1) < 0.3)
-    gdq = _real_loss(per_agent=True, residual=True)(data.clone())
-    iql = _real_loss(per_agent=True, global_value_weight=0.0)(data.clone())
+    grads = {}
+    for w in (0.0, 1.0):
+        loss = _real_loss(estimator=estimator, global_value_weight=w, delay_value=False)
+        if estimator == "others_mean":  # away from w = b = 0, where V_G,i = V_i
+            with torch.no_grad():
+                loss.global_value_network_params["module", "weight"].fill_(0.7)
+        out = loss(data.clone())
+        torch.testing.assert_close(out["loss"], out["loss_agents"] + out["loss_global"])
+        assert not out["loss_agents"].requires_grad and not out["loss_global"].requires_grad
+        agent = list(loss.agent_network_params.values(True, True))
+        est = list(loss.global_value_network_params.values(True, True))
+        grads[w] = (_grads(out["loss"], agent), _grads(out["loss"], est))
+        assert _nonzero(grads[w][0]) and _nonzero(grads[w][1])
+    torch.manual_seed(0)
+    iql = BranchingDQNLoss(DuelingQModule(MultiAgentDuelingNet(6, 3, 2, K)), delay_value=False)
+    iql.make_value_estimator(ValueEstimators.TD0, gamma=GAMMA)
+    iql_grads = _grads(iql(data.clone())["loss"], list(iql.agent_network_params.values(True, True)))
+    for a, b in zip(grads[0.0][0], iql_grads, strict=True):
+        torch.testing.assert_close(a, b)
+    for a, b in zip(grads[0.0][1], grads[1.0][1], strict=True):
+        torch.testing.assert_close(a, b)
+
+
+def test_others_mean_estimator_starts_with_the_independent_target(make_batch):
+    """OthersMeanMixer starts at V_G,i = V_i: the robot loss equals IQL's (w = 0) before any
+    update, and the paper's estimator does not."""
+    data = make_batch(8, 3, 2, K, obs_features=6, terminated=torch.rand(8, 3, 1) < 0.3)
+    gdq = _real_loss(estimator="others_mean")(data.clone())
+    iql = _real_loss(estimator="paper_per_agent", global_value_weight=0.0)(data.clone())
     torch.testing.assert_close(gdq["loss_agents"], iql["loss_agents"])
-    plain = _real_loss(per_agent=True)(data.clone())
+    plain = _real_loss(estimator="paper_per_agent")(data.clone())
     assert not torch.allclose(plain["loss_agents"], iql["loss_agents"])
 
 
 def test_action_fit_starts_with_the_agents_own_loss(make_batch):
-    """With ``estimator_fit="action"`` the estimator fits the agents' own target: a residual
-    per-agent estimator (V_G,i = V_i before any update) has the agents' loss (branches' mean)
+    """With ``estimator_fit="action"`` the estimator fits the agents' own target: an estimator
+    at V_G,i = V_i (OthersMeanMixer before any update) has the agents' loss (branches' mean)
     and their TD errors. The paper's fit bootstraps without the advantage and differs."""
     data = make_batch(8, 3, 2, K, obs_features=6, terminated=torch.rand(8, 3, 1) < 0.3)
-    kwargs = dict(per_agent=True, residual=True, branch_loss="mean")
+    kwargs = dict(estimator="others_mean", branch_loss="mean")
     out = _real_loss(estimator_fit="action", **kwargs)(data)
     torch.testing.assert_close(out["loss_global"], out["loss_agents"])
-    torch.testing.assert_close(out["global_td_abs_mean"], out["agent_td_abs_mean"])
+    torch.testing.assert_close(out["global_td_abs_mean"], out["td_abs_mean"])
     paper = _real_loss(estimator_fit="state", **kwargs)(data)
     assert not torch.isclose(paper["loss_global"], paper["loss_agents"])
     with pytest.raises(
@@ -379,9 +365,11 @@ def test_next_global_value_comes_from_target_estimator(updater, make_batch):
         torch.testing.assert_close(value.data, expected[key].data)
 
 
-def test_without_estimator_target_the_online_estimator_bootstraps(make_batch):
-    loss = _real_loss(estimator_target=False)
-    assert "target_global_value_network_params" not in dict(loss.named_children())
+def test_without_delay_value_the_online_estimator_bootstraps(make_batch):
+    loss = _real_loss(delay_value=False)
+    names = dict(loss.named_children())
+    assert "target_global_value_network_params" not in names
+    assert "target_agent_network_params" not in names
     data = make_batch(8, 3, 2, K, obs_features=6)
     before = loss(data.clone())
     with torch.no_grad():  # move the online estimator: V_G' follows it at once
@@ -390,30 +378,20 @@ def test_without_estimator_target_the_online_estimator_bootstraps(make_batch):
     after = loss(data.clone())
     assert after["next_global_value_mean"] != before["next_global_value_mean"]
     assert after["loss_agents"] != before["loss_agents"]
-    estimator = list(loss.global_value_network_params.values(True, True))
-    assert all(g is None for g in _grads(after["loss_agents"], estimator))
 
 
 def test_agent_target_network_is_used_and_updated(make_batch):
     loss = _real_loss()
     update = HardUpdate(loss, value_network_update_interval=1)
     data = make_batch(8, 3, 2, K, obs_features=6)
-    before = loss(data.clone())["agent_target_mean"]
+    before = loss(data.clone())["target_mean"]
     with torch.no_grad():
         for p in loss.target_agent_network_params.values(True, True):
             p.mul_(0.0)
-    zeroed = loss(data.clone())["agent_target_mean"]
+    zeroed = loss(data.clone())["target_mean"]
     assert zeroed != before
     update.step()  # copies the online agents back into the target
-    torch.testing.assert_close(loss(data.clone())["agent_target_mean"], before)
-
-
-def test_no_agent_target_means_no_agent_target_params():
-    loss = _real_loss(agent_target=False)
-    names = [name for name, _ in loss.named_children()]
-    assert "target_agent_network_params" not in names
-    assert "target_global_value_network_params" in names
-    SoftUpdate(loss, tau=0.1).step()  # the estimator still has a target
+    torch.testing.assert_close(loss(data.clone())["target_mean"], before)
 
 
 @pytest.mark.parametrize("batch", [(7,), (2, 5)])
@@ -425,9 +403,7 @@ def test_td_error_one_priority_per_transition(batch, make_batch):
     assert data["td_error"].shape == (*batch, 1)
     assert out.batch_size == torch.Size([])
     assert set(loss.out_keys) == set(out.keys())
-    assert all(
-        v.shape == () and not v.requires_grad for k, v in out.items() if not k.startswith("loss")
-    )
+    assert all(v.shape == () and not v.requires_grad for k, v in out.items() if k != "loss")
 
 
 def test_prioritized_replay_buffer_roundtrip(stub_qnet, linear_mixer, make_batch):
@@ -443,7 +419,7 @@ def test_prioritized_replay_buffer_roundtrip(stub_qnet, linear_mixer, make_batch
         priority_key="td_error",
     )
     rb.extend(data)
-    loss = _gdq(stub_qnet, linear_mixer, 2, {**BASE, "next_value_from": "target"})
+    loss = _gdq(stub_qnet, linear_mixer, 2, BASE)
 
     def high_fraction(draws=40):
         return (
@@ -464,7 +440,7 @@ def test_prioritized_replay_buffer_roundtrip(stub_qnet, linear_mixer, make_batch
 
 @pytest.mark.filterwarnings("ignore:__array__ implementation:DeprecationWarning")
 def test_prioritized_replay_buffer_2d_storage(make_batch):
-    """A [envs, time] storage: the per-agent td_error crash of TORCHRL-NOTES must not happen."""
+    """A [envs, time] storage: one priority per transition, as the sampler's index is 2-D."""
     loss = _real_loss()
     data = make_batch(12, 3, 2, K, obs_features=6).reshape(3, 4)
     rb = TensorDictPrioritizedReplayBuffer(
@@ -511,16 +487,17 @@ def test_terminated_falls_back_to_done(make_batch):
     [
         (dict(global_value_weight=1.5), "global_value_weight"),
         (dict(team_reward="max"), "team_reward"),
-        (dict(global_termination="any"), "global_termination"),
         (dict(loss_function="huber"), "loss_function"),
         (dict(priority_reduction="sum"), "priority_reduction"),
-        (dict(agent_target=False, next_value_from="target"), "next_value_from"),
-        (dict(gamma=1.5), "gamma"),
     ],
 )
 def test_bad_switches_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         _real_loss(**kwargs)
+    with pytest.raises(ValueError, match="gamma must be in"):
+        _real_loss().make_value_estimator(ValueEstimators.TD0, gamma=1.5)
+    with pytest.raises(TypeError, match="gamma"):  # torchrl's losses take gamma only there
+        _real_loss(gamma=0.9)
 
 
 def test_value_estimator_is_td0_only(make_batch):
@@ -567,5 +544,5 @@ def test_gdq_on_cuda(make_batch):
     loss = _real_loss().to("cuda")
     data = make_batch(8, 3, 2, K, obs_features=6, steps=torch.full((8, 1), 3)).to("cuda")
     out = loss(data)
-    (out["loss_agents"] + out["loss_global"]).backward()
+    out["loss"].backward()
     assert data["td_error"].device.type == "cuda"

@@ -1,6 +1,7 @@
-"""Learning checks: GDQ with the chosen defaults learns to reach goals on the `train` map.
+"""Learning checks: GDQ's two presets learn to reach goals on the `train` map.
 
-CI runs the short form (2 robots, 24k env steps, about a minute on 2 cores); ``RUN_SLOW=1`` runs
+``algo=gdq`` (the navigation default) and ``algo=gdq_paper`` (the paper's estimator). CI runs
+the short form (2 robots, 24k env steps, about a minute each on 2 cores); ``RUN_SLOW=1`` runs
 the long form (120k env steps) with a stricter bar. CPU training with a fixed seed is
 deterministic, so the bars sit well below what the run reaches, to absorb differences between
 machines' float kernels, not luck.
@@ -26,9 +27,11 @@ def _greedy_success(cfg, qnet) -> dict[str, float]:
 
 
 @pytest.mark.slow
-def test_gdq_learns_to_reach_goals(tmp_path):
+@pytest.mark.parametrize("algo", ["gdq", "gdq_paper"])
+def test_gdq_learns_to_reach_goals(algo, tmp_path):
     cfg = load_config(
         overrides=[
+            f"algo={algo}",
             "env.n_robots=2",
             f"total_frames={FRAMES}",
             f"exploration.anneal_frames={ANNEAL}",

@@ -14,10 +14,12 @@ from torchrl.modules.models.multiagent import Mixer
 from torchrl_gdq import (
     BranchEGreedyModule,
     BranchGreedyModule,
+    DuelingHead,
     DuelingQModule,
     GlobalValueMixer,
     MatmulLSTM,
     MultiAgentDuelingNet,
+    OthersMeanMixer,
 )
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
@@ -446,103 +448,97 @@ def test_global_value_mixer(device):
     assert module(td)["state_value"].shape == (5, 1)
 
 
-@pytest.mark.parametrize("per_agent", [True, False])
-def test_residual_global_value_mixer_starts_at_the_robots_values(per_agent):
-    """``residual=True``: V_G,i = V_i (per agent) or mean_i V_i (joint) before any update, the
-    MLP's correction added on top. The zero output layer learns first, the hidden layers from
-    the second step on."""
+def test_per_agent_global_value_mixer_by_hand():
+    """``per_agent=True``: the same MLP over all V_j, one output per agent."""
     torch.manual_seed(0)
-    mixer = GlobalValueMixer(3, per_agent=per_agent, residual=True)
-    v = torch.randn(5, 3, 1)
-    skip = v if per_agent else v.mean(-2)
-    torch.testing.assert_close(mixer(v), skip)
+    mixer = GlobalValueMixer(3, per_agent=True, num_cells=(8,))
+    linears = [m for m in mixer.modules() if isinstance(m, nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in linears] == [(3, 8), (8, 3)]
+    v = torch.randn(4, 3, 1)
+    hidden = (v.squeeze(-1) @ linears[0].weight.T + linears[0].bias).clamp_min(0)
+    torch.testing.assert_close(
+        mixer(v), (hidden @ linears[1].weight.T + linears[1].bias)[..., None]
+    )
+    with pytest.raises(ValueError, match=r"\[\*B, 3, 1\], got \(4, 2, 1\)"):
+        mixer(torch.zeros(4, 2, 1))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_others_mean_mixer_by_hand(device):
+    """V_G,i = V_i + w mean_{j != i} V_j + b: V_i at w = b = 0; by hand after; permuting the
+    agents permutes the outputs; dV_G,i / dV_i = 1 and dV_G,i / dV_j = w / (N - 1)."""
+    mixer = OthersMeanMixer(3, device=device)
+    assert isinstance(mixer, Mixer)
+    assert sum(p.numel() for p in mixer.parameters()) == 2
+    v = torch.tensor([[[1.0], [-2.0], [4.0]], [[0.5], [0.5], [3.5]]], device=device)
+    assert torch.equal(mixer(v), v)
     with torch.no_grad():
-        mixer.net[-1].bias.fill_(0.5)
-    torch.testing.assert_close(mixer(v), skip + 0.5)
-    opt = torch.optim.SGD(mixer.parameters(), lr=0.1)
-    mixer(v).square().sum().backward()
-    assert all(p.grad.abs().sum() > 0 for p in mixer.net[-1].parameters())
-    assert mixer.net[0].weight.grad.abs().sum() == 0
-    opt.step()
-    opt.zero_grad()
-    mixer(v).square().sum().backward()
-    assert mixer.net[0].weight.grad.abs().sum() > 0
-
-
-@pytest.mark.parametrize("per_agent", [True, False])
-def test_equivariant_global_value_mixer(per_agent):
-    """``equivariant=True``: one MLP of 2 inputs for every robot, V_G,i = f(V_i, mean_{j != i} V_j)
-    by hand; permuting the robots permutes V_G,i (and leaves the joint mean alone)."""
-    torch.manual_seed(0)
-    mixer = GlobalValueMixer(3, per_agent=per_agent, equivariant=True)
-    linears = [m for m in mixer.modules() if isinstance(m, nn.Linear)]
-    assert [(m.in_features, m.out_features) for m in linears] == [(2, 64), (64, 64), (64, 1)]
-    v = torch.tensor([[[1.0], [-2.0], [4.0]], [[0.5], [0.5], [3.5]]])
-
-    def f(own: float, others: float) -> torch.Tensor:
-        x = torch.tensor([own, others])
-        for j, m in enumerate(linears):
-            x = x @ m.weight.T + m.bias
-            x = x.clamp_min(0) if j < 2 else x
-        return x
-
-    by_hand = torch.stack(
-        [
-            torch.cat([f(row[i], (sum(row) - row[i]) / 2) for i in range(3)])
-            for row in v[..., 0].tolist()
-        ]
-    )  # [2, 3]
-    expected = by_hand.unsqueeze(-1) if per_agent else by_hand.mean(-1, keepdim=True)
-    torch.testing.assert_close(mixer(v), expected)
-    perm = torch.tensor([2, 0, 1])
-    permuted = mixer(v[:, perm])
-    torch.testing.assert_close(permuted, mixer(v)[:, perm] if per_agent else mixer(v))
-    residual = GlobalValueMixer(3, per_agent=per_agent, equivariant=True, residual=True)
-    torch.testing.assert_close(residual(v), v if per_agent else v.mean(-2))
-
-
-@pytest.mark.parametrize("per_agent", [True, False])
-def test_others_only_global_value_mixer(per_agent):
-    """``others_only=True``: V_G,i = V_i + g(mean_{j != i} V_j) with one MLP of 1 input, by hand;
-    dV_G,i / dV_i = 1 whatever the MLP has learned, and the MLP never sees V_i."""
-    torch.manual_seed(0)
-    mixer = GlobalValueMixer(
-        3, per_agent=per_agent, residual=True, equivariant=True, others_only=True
-    )
-    linears = [m for m in mixer.modules() if isinstance(m, nn.Linear)]
-    assert [(m.in_features, m.out_features) for m in linears] == [(1, 64), (64, 64), (64, 1)]
-    v = torch.tensor([[[1.0], [-2.0], [4.0]], [[0.5], [0.5], [3.5]]])
-    torch.testing.assert_close(mixer(v), v if per_agent else v.mean(-2))  # output layer at zero
-    for m in linears:
-        nn.init.normal_(m.weight)
-        nn.init.normal_(m.bias)
-
-    def g(others: float) -> float:
-        x = torch.tensor([others])
-        for j, m in enumerate(linears):
-            x = x @ m.weight.T + m.bias
-            x = x.clamp_min(0) if j < 2 else x
-        return float(x.detach())
-
-    by_hand = torch.tensor(
-        [[row[i] + g((sum(row) - row[i]) / 2) for i in range(3)] for row in v[..., 0].tolist()]
-    )
-    expected = by_hand.unsqueeze(-1) if per_agent else by_hand.mean(-1, keepdim=True)
-    torch.testing.assert_close(mixer(v), expected)
-    if per_agent:
-        jac = torch.autograd.functional.jacobian(
-            lambda x: mixer(x.view(1, 3, 1)).view(3), v[0, :, 0]
-        )
-        torch.testing.assert_close(jac.diagonal(), torch.ones(3))
-        assert jac.abs().sum() > 3.0 + 1e-3  # the others' mean still enters
-
-
-def test_others_only_needs_residual_and_equivariant():
-    for kwargs in ({}, {"residual": True}, {"equivariant": True}):
-        with pytest.raises(ValueError, match="needs residual=True and equivariant=True"):
-            GlobalValueMixer(3, per_agent=True, others_only=True, **kwargs)
-
-
-def test_equivariant_global_value_mixer_needs_two_robots():
+        mixer.weight.fill_(0.6)
+        mixer.bias.fill_(-0.25)
+    by_hand = [
+        [row[i] + 0.6 * (sum(row) - row[i]) / 2 - 0.25 for i in range(3)]
+        for row in v[..., 0].tolist()
+    ]
+    torch.testing.assert_close(mixer(v), torch.tensor(by_hand, device=device)[..., None])
+    perm = torch.tensor([2, 0, 1], device=device)
+    torch.testing.assert_close(mixer(v[:, perm]), mixer(v)[:, perm])
+    jac = torch.autograd.functional.jacobian(lambda x: mixer(x.view(1, 3, 1)).view(3), v[0, :, 0])
+    expected = torch.full((3, 3), 0.3, device=device).fill_diagonal_(1.0)
+    torch.testing.assert_close(jac, expected)
+    with pytest.raises(ValueError, match=r"\[\*B, 3, 1\], got \(5, 2, 1\)"):
+        mixer(torch.zeros(5, 2, 1, device=device))
     with pytest.raises(ValueError, match="n_agents >= 2, got 1"):
-        GlobalValueMixer(1, equivariant=True)
+        OthersMeanMixer(1)
+
+
+def test_others_mean_mixer_is_the_former_navigation_estimator():
+    """The navigation estimator was GlobalValueMixer(per_agent, residual, equivariant,
+    others_only, num_cells=()): ``nn.Linear(1, 1)`` (zero at the start) of the others' mean,
+    plus V_i. OthersMeanMixer computes the same numbers, bit for bit, on the same weights."""
+    torch.manual_seed(0)
+    former = nn.Linear(1, 1)
+    nn.init.zeros_(former.weight)
+    nn.init.zeros_(former.bias)
+    mixer = OthersMeanMixer(4)
+    for w, b in ((0.0, 0.0), (0.37, -1.3), (-2.1, 0.05)):
+        with torch.no_grad():
+            former.weight.fill_(w), former.bias.fill_(b)
+            mixer.weight.fill_(w), mixer.bias.fill_(b)
+        v = torch.randn(64, 4, 1) * 30
+        others = (v.sum(-2, keepdim=True) - v) / 3
+        assert torch.equal(mixer(v), former(others) + v)
+
+
+def test_dueling_head_on_torchrls_multi_agent_mlp():
+    """DuelingHead(MultiAgentMLP(n_agent_outputs=1 + K)): V is the first output, Q = V + A -
+    mean A, and torchrl's QValueModule reads the [*B, N, K] action values as it reads the
+    MLP's own."""
+    from torchrl.data import Categorical
+    from torchrl.modules import MultiAgentMLP, QValueModule
+
+    torch.manual_seed(0)
+    mlp = MultiAgentMLP(4, 1 + 5, n_agents=3, centralized=False, share_params=False, depth=1)
+    head = DuelingHead(mlp)
+    obs = torch.randn(6, 3, 4)
+    v, a, q = head(obs)
+    raw = mlp(obs)
+    torch.testing.assert_close(v, raw[..., :1])
+    torch.testing.assert_close(q, raw[..., :1] + raw[..., 1:] - raw[..., 1:].mean(-1, keepdim=True))
+    keys = [("agents", "state_value"), ("agents", "advantage"), ("agents", "action_value")]
+    qnet = TensorDictSequential(
+        TensorDictModule(head, in_keys=[("agents", "observation")], out_keys=keys),
+        QValueModule(
+            action_value_key=("agents", "action_value"),
+            out_keys=[
+                ("agents", "action"),
+                ("agents", "action_value"),
+                ("agents", "chosen_action_value"),
+            ],
+            spec=Categorical(5),
+        ),
+    )
+    td = qnet(TensorDict({("agents", "observation"): obs}, [6]))
+    assert td["agents", "action"].shape == (6, 3)
+    assert torch.equal(td["agents", "action"], q.argmax(-1))
+    with pytest.raises(ValueError, match=r"n_agent_outputs = 1 \+ K"):
+        DuelingHead(nn.Identity())(torch.zeros(2, 3, 1))

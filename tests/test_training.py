@@ -93,10 +93,10 @@ def test_tiny_run_flat_actions(tmp_path, algo):
 
 @pytest.mark.parametrize(
     "algo, switches",
-    [("gdq", ["algo.estimator_target=false", "algo.estimator_equivariant=true"]), ("iql", [])],
+    [("gdq", []), ("gdq_paper", ["algo.gdq.output=joint"]), ("iql", [])],
 )
 def test_tiny_run_without_target_networks(tmp_path, algo, switches):
-    """No target copy at all (the paper's robots; GDQ also without the estimator's): no updater,
+    """No target copy at all (``algo.agent_target=false``: GDQ's estimator has none either): no updater,
     and training still moves every network."""
     trainer = Trainer(_cfg(*NAV, f"algo={algo}", "algo.agent_target=false", *switches), tmp_path)
     assert trainer.target_updater is None
@@ -172,7 +172,7 @@ def test_nonfinite_loss_stops_with_a_checkpoint(tmp_path, monkeypatch):
         out = original(td)
         calls["n"] += 1
         if calls["n"] == 3:
-            out["loss_agents"] = out["loss_agents"] * float("nan")
+            out["loss"] = out["loss"] * float("nan")
         return out
 
     monkeypatch.setattr(trainer.loss_module, "forward", poisoned)

@@ -244,6 +244,7 @@ class BranchingQLossBase(LossModule):
         self.delay_value = bool(delay_value)
         self.group = group
         self._values_checked = False
+        self._reward_key: NestedKey = ("next", self.tensor_keys.reward)
         self.register_buffer("gamma", torch.tensor(0.99))
         for field in dataclasses.fields(self.tensor_keys):
             key = getattr(self.tensor_keys, field.name)
@@ -384,7 +385,7 @@ class BranchingQLossBase(LossModule):
         if action.ndim == len(batch) + 1:
             action = action.unsqueeze(-1)
         agent_shape = (*batch, action.shape[-2], 1)
-        _, reward = self._per_agent(tensordict, [keys.reward], agent_shape, "float")
+        self._reward_key, reward = self._per_agent(tensordict, [keys.reward], agent_shape, "float")
         term_key, terminated = self._per_agent(
             tensordict, [keys.terminated, keys.done], agent_shape, "bool"
         )
@@ -441,11 +442,12 @@ class BranchingQLossBase(LossModule):
                 "must agree."
             )
         if bad[1]:
-            count = int((~torch.isfinite(reward)).sum())
+            key = self._reward_key
+            count = int((~torch.isfinite(tensordict.get(key))).sum())
             raise ValueError(
-                f"{name}: the reward under ('next', ...{keys.reward!r}) has {count} non-finite "
-                "entries (nan or inf); expected finite rewards. Fix: find where the env or a "
-                "transform writes them, or drop those transitions before replay."
+                f"{name}: {key!r} has {count} non-finite entries (nan or inf); expected finite "
+                "rewards. Fix: find where the env or a transform writes them, or drop those "
+                "transitions before replay."
             )
         if bad[2]:
             raise ValueError(
