@@ -15,7 +15,7 @@ penalises the losses with more parameter tensors, here GDQ's estimator). torchrl
 is wrapped to expose the joint action ``a_ang * K + a_lin`` with utility
 ``mean_d Q^d(s, a_d)`` (and ``mean_d max_a Q^d`` as its greedy value): the same utility that
 our ``BranchingMixerDQNLoss`` mixes (rows ``vdn``/``qmix``). torchrl's loss has no double Q,
-so it runs two agent passes per step where GDQ/IQL/ours with ``agent_target=True`` run three.
+so it runs two agent passes per step where GDQ/IQL/ours with ``delay_value=True`` run three.
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ from torchrl_gdq import (
     GDQLoss,
     GlobalValueMixer,
     MultiAgentDuelingNet,
+    OthersMeanMixer,
 )
 
 F, D, K, CAPACITY = 35, 2, 5, 4096
@@ -108,24 +109,19 @@ def mixer_module(n_agents: int, mixer: str, state_dim: int) -> TensorDictModule:
 def build(name: str, n_agents: int, state_dim: int):
     branch_loss = "mean" if name.endswith("-mean") else "each"
     if name.startswith("gdq"):
-        per_agent = name.startswith(("gdq-per-agent", "gdq-others-only"))
-        shared = name.startswith("gdq-others-only")  # V_G,i = V_i + f_c(the others' mean value)
+        if name.startswith("gdq-others-only"):  # V_G,i = V_i + w mean_{j != i} V_j + b
+            module = OthersMeanMixer(n_agents)
+        else:
+            per_agent = name.startswith("gdq-per-agent")
+            cells = () if "-linear" in name else (64, 64)
+            module = GlobalValueMixer(n_agents, per_agent=per_agent, num_cells=cells)
         estimator = TensorDictModule(
-            GlobalValueMixer(
-                n_agents,
-                per_agent=per_agent,
-                residual=shared,
-                equivariant=shared,
-                others_only=shared,
-                num_cells=() if "-linear" in name else (64, 64),
-            ),
-            in_keys=[("agents", "state_value")],
-            out_keys=["state_value"],
+            module, in_keys=[("agents", "state_value")], out_keys=["state_value"]
         )
         return GDQLoss(
             agent_net(n_agents),
             estimator,
-            agent_target=name != "gdq-notarget",
+            delay_value=name != "gdq-notarget",
             branch_loss=branch_loss,
         )
     if name.startswith("iql"):
@@ -144,9 +140,9 @@ def build(name: str, n_agents: int, state_dim: int):
 
 ALGORITHMS = {
     "gdq": "GDQLoss, defaults (agent target net, double Q): 3 agent passes",
-    "gdq-notarget": "GDQLoss(agent_target=False), the paper's simplification: 2 agent passes",
+    "gdq-notarget": "GDQLoss(delay_value=False), the paper's simplification: 2 agent passes",
     "gdq-per-agent": "GDQLoss, one V_G,i per robot (the navigation training default): 3 passes",
-    "gdq-others-only": "GDQLoss, V_G,i = V_i + one shared MLP of the others' mean V_j: 3 passes",
+    "gdq-others-only": "GDQLoss, OthersMeanMixer (the navigation default): 3 passes",
     "torchrl-vdn": "torchrl QMixerLoss + VDNMixer (no double Q): 2 agent passes",
     "torchrl-qmix": "torchrl QMixerLoss + QMixer (no double Q): 2 agent passes",
     "iql": "BranchingDQNLoss, independent double DQN: 3 agent passes",
@@ -172,7 +168,7 @@ class Runner:
     def step(self) -> None:
         sample = self.rb.sample()
         out = self.loss(sample)
-        total = sum(v for k, v in out.items() if k.startswith("loss"))
+        total = out["loss"]
         self.optim.zero_grad(set_to_none=True)
         total.backward()
         self.optim.step()

@@ -16,7 +16,7 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 from torchrl.envs import RewardScaling
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.objectives import SoftUpdate
+from torchrl.objectives import SoftUpdate, ValueEstimators
 
 from torchrl_gdq import GDQLoss
 from torchrl_gdq.envs.particle import CoopNavMetrics, make_coop_nav_env
@@ -54,11 +54,13 @@ qnet = DuelingQModule(MultiAgentDuelingNet(obs_dim, n_agents, action_branches=1,
 explore = BranchEGreedyModule(5, eps_init=1.0, eps_end=0.05, annealing_num_steps=frames // 2)
 policy = TensorDictSequential(qnet, BranchGreedyModule(), explore)
 
-# 3. The joint state-value estimator f_c and the GDQ loss (it makes the target copies itself).
+# 3. The paper's joint state-value estimator f_c (one team value: the task's reward is shared)
+# and the GDQ loss; it makes the target copies itself (delay_value=True), gamma as torchrl's.
 estimator = TensorDictModule(
     GlobalValueMixer(n_agents), in_keys=[("agents", "state_value")], out_keys=["state_value"]
 )
-loss_module = GDQLoss(qnet, estimator, gamma=gamma, loss_function="smooth_l1")
+loss_module = GDQLoss(qnet, estimator, loss_function="smooth_l1")
+loss_module.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
 target_updater = SoftUpdate(loss_module, tau=0.01)  # agent and estimator target nets
 optimizer = torch.optim.Adam(loss_module.parameters(), lr=1e-3)
 
@@ -102,7 +104,7 @@ for i, batch in enumerate(collector):
     for _ in range(4):  # updates per collected batch
         sample = buffer.sample()
         out = loss_module(sample)  # writes sample["td_error"] [batch, 1]
-        loss = out["loss_agents"] + out["loss_global"]  # no gradient crosses between them
+        loss = out["loss"]  # loss_agents + loss_global: no gradient crosses between them
         optimizer.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(loss_module.parameters(), 10.0)

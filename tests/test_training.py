@@ -155,8 +155,8 @@ def test_gdq_without_its_estimator_share_trains_exactly_as_iql(tmp_path):
         return list(trainer.loss_module.agent_network_params.values(True, True)), tree
 
     iql, iql_tree = robots("algo=iql")
-    gdq0, gdq0_tree = robots("algo=gdq", "algo.global_value_weight=0")
-    gdq1, _ = robots("algo=gdq", "algo.global_value_weight=1", "algo.estimator_fit=state")
+    gdq0, gdq0_tree = robots("algo=gdq", "algo.gdq.global_value_weight=0")
+    gdq1, _ = robots("algo=gdq", "algo.gdq.global_value_weight=1", "algo.gdq.fit=state")
     assert all(torch.equal(a, b) for a, b in zip(iql, gdq0, strict=True))
     assert iql_tree == gdq0_tree
     assert not all(torch.equal(a, b) for a, b in zip(iql, gdq1, strict=True))

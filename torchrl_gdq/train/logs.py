@@ -158,11 +158,10 @@ _DIAGNOSTICS = (
             "loss/agent_value_mean",
             "loss/global_value_mean",
             "loss/next_global_value_mean",
-            "loss/agent_target_mean",
             "loss/target_mean",
         ),
     ),
-    ("|td|", ("loss/agent_td_abs_mean", "loss/global_td_abs_mean", "loss/td_abs_mean")),
+    ("|td|", ("loss/td_abs_mean", "loss/global_td_abs_mean")),
     ("loss", ("loss/loss", "loss/loss_agents", "loss/loss_global")),
     ("terminal share", ("loss/terminal_fraction",)),
 )
@@ -172,7 +171,7 @@ def plot_diagnostics(rows: list[dict[str, float]], path: Path) -> None:
     """The values that reveal a collapse (V, V_G, targets, TD errors), one panel each.
 
     Reads the ``loss/*`` diagnostics of the training rows (whichever the algorithm's loss
-    writes: ``agent_value_mean``, ``global_value_mean``, ``agent_td_abs_mean``, ...).
+    writes: ``agent_value_mean``, ``global_value_mean``, ``td_abs_mean``, ...).
 
     Examples:
         >>> import tempfile, pathlib
