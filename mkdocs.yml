@@ -104,6 +104,7 @@ nav:
   - Tutorials:
       - tutorials/index.md
       - GDQLoss in your own loop: tutorials/custom-loop.md
+      - Porting TorchRL's qmix_vdn.py: tutorials/port-qmix-vdn.md
       - A custom map: tutorials/custom-map.md
       - GDQ vs QMIX: tutorials/compare-qmix.md
       - Cooperative navigation: tutorials/coop-nav.md
