@@ -21,16 +21,14 @@ from torchrl.modules import EGreedyModule, MultiAgentMLP, QValueModule, SafeSequ
 from torchrl.modules.models.multiagent import VDNMixer
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
-from torchrl_gdq import (
-    BranchingDQNLoss,
-    BranchingMixerDQNLoss,
+from torchrl_gdq.modules import (
     DuelingHead,
     DuelingQModule,
-    GDQLoss,
     GlobalValueMixer,
     MultiAgentDuelingNet,
     OthersMeanMixer,
 )
+from torchrl_gdq.objectives import BranchingDQNLoss, BranchingMixerDQNLoss, GDQLoss
 
 pytestmark = pytest.mark.filterwarnings("ignore:No target network updater")
 
@@ -40,18 +38,8 @@ AGENT_KEYS = [("agents", "state_value"), ("agents", "advantage"), ("agents", "ac
 
 def _torchrl_qnet(n_agents: int = N, n_actions: int = K, n_obs: int = F) -> SafeSequential:
     """The reference script's policy network, with DuelingHead around its MultiAgentMLP."""
-    net = DuelingHead(
-        MultiAgentMLP(
-            n_agent_inputs=n_obs,
-            n_agent_outputs=1 + n_actions,
-            n_agents=n_agents,
-            centralized=False,
-            share_params=True,
-            depth=2,
-            num_cells=64,
-            activation_class=nn.Tanh,
-        )
-    )
+    mlp = MultiAgentMLP(n_obs, 1 + n_actions, n_agents, centralized=False, share_params=True)
+    net = DuelingHead(mlp)
     module = TensorDictModule(net, in_keys=[("agents", "observation")], out_keys=AGENT_KEYS)
     action = Categorical(n_actions, shape=(n_agents,))
     spec = Composite(agents=Composite(action=action, shape=(n_agents,)))

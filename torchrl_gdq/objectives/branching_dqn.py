@@ -7,7 +7,11 @@ from typing import Literal
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 
-from torchrl_gdq.objectives.common import BranchingQLossBase, chosen_action_value
+from torchrl_gdq.objectives.common import (
+    AGENT_DIAGNOSTICS,
+    BranchingQLossBase,
+    chosen_action_value,
+)
 
 
 class BranchingDQNLoss(BranchingQLossBase):
@@ -53,14 +57,7 @@ class BranchingDQNLoss(BranchingQLossBase):
         torch.Size([4, 1])
     """
 
-    out_keys = [
-        "loss",
-        "agent_value_mean",
-        "agent_value_std",
-        "target_mean",
-        "td_abs_mean",
-        "terminal_fraction",
-    ]
+    out_keys = ["loss", *AGENT_DIAGNOSTICS]
 
     def __init__(
         self,

@@ -24,6 +24,14 @@ LOSS_FUNCTIONS = ("l2", "smooth_l1", "l1")
 PRIORITY_REDUCTIONS = ("mean", "max")
 BRANCH_LOSSES = ("each", "mean")
 TEAM_REWARDS = ("mean", "sum")
+# What every loss returns besides "loss" (see BranchingQLossBase._agent_diagnostics)
+AGENT_DIAGNOSTICS = [
+    "agent_value_mean",
+    "agent_value_std",
+    "target_mean",
+    "td_abs_mean",
+    "terminal_fraction",
+]
 
 
 def _check_choice(name: str, value, choices) -> None:

@@ -11,6 +11,7 @@ from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 
 from torchrl_gdq.objectives.common import (
+    AGENT_DIAGNOSTICS,
     TEAM_REWARDS,
     BranchingQLossBase,
     _check_choice,
@@ -130,11 +131,7 @@ class GDQLoss(BranchingQLossBase):
         "loss",
         "loss_agents",
         "loss_global",
-        "agent_value_mean",
-        "agent_value_std",
-        "target_mean",
-        "td_abs_mean",
-        "terminal_fraction",
+        *AGENT_DIAGNOSTICS,
         "global_value_mean",
         "next_global_value_mean",
         "global_td_abs_mean",

@@ -11,6 +11,7 @@ from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey, unravel_key
 
 from torchrl_gdq.objectives.common import (
+    AGENT_DIAGNOSTICS,
     TEAM_REWARDS,
     BranchingQLossBase,
     _check_choice,
@@ -97,15 +98,7 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
-    out_keys = [
-        "loss",
-        "agent_value_mean",
-        "agent_value_std",
-        "target_mean",
-        "td_abs_mean",
-        "terminal_fraction",
-        "global_value_mean",
-    ]
+    out_keys = ["loss", *AGENT_DIAGNOSTICS, "global_value_mean"]
 
     mixer_network: TensorDictModule
     mixer_network_params: TensorDictParams
