@@ -95,15 +95,18 @@ def _losses() -> dict[str, torch.nn.Module]:
 # -- the layout -----------------------------------------------------------------------------
 def test_torchrl_layout_equals_the_packages_own():
     """A categorical action [B, N] is one branch; a root team reward and termination [B, 1]
-    are every agent's: the losses give what they give on [B, N, 1] / [B, N, 1, ...] data."""
+    are every agent's: the losses give what they give on [B, N, 1] / [B, N, 1, ...] data. The
+    root reward is the team return as it is: VDN's default sum of the G_i equals it when each
+    agent holds a 1/N share."""
     torch.manual_seed(0)
     data = _vmas_batch()
     own = data.clone()
     own["agents", "action"] = data["agents", "action"].unsqueeze(-1)
-    own["next", "agents", "reward"] = data["next", "reward"].unsqueeze(-2).expand(-1, N, -1)
     own["next", "agents", "terminated"] = data["next", "terminated"].unsqueeze(-2).expand(-1, N, -1)
     del own["next", "reward"], own["next", "terminated"], own["next", "done"]
+    team = data["next", "reward"].unsqueeze(-2).expand(-1, N, -1)
     for name, loss in _losses().items():
+        own["next", "agents", "reward"] = team / N if name == "vdn" else team
         torchrl_out = loss(data.clone())
         own_out = loss(own.clone())
         torch.testing.assert_close(torchrl_out, own_out, msg=name)

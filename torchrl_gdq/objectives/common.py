@@ -147,7 +147,8 @@ class BranchingQLossBase(LossModule):
       categorical choice per agent, read as ``D = 1`` (the agent network may then write its
       advantage and action value as ``[*B, N, K]``);
     - ``("next", group, "reward")`` ``[*B, N, 1]``, the return ``G_i`` of each agent; when it
-      is absent, the root team reward ``("next", "reward")`` ``[*B, 1]`` is given to every agent;
+      is absent, the root team reward ``("next", "reward")`` ``[*B, 1]`` is given to every agent
+      (and is the team return ``R`` of a joint value as it is, whatever ``team_reward``);
     - ``("next", group, "terminated")`` ``[*B, N, 1]`` stops that agent's bootstrap; when it is
       absent, the root ``("next", "terminated")`` ``[*B, 1]`` (the whole team terminated) is
       given to every agent, then ``done`` in the same order. A root termination stops every
@@ -253,6 +254,7 @@ class BranchingQLossBase(LossModule):
         self.group = group
         self._values_checked = False
         self._reward_key: NestedKey = ("next", self.tensor_keys.reward)
+        self._reward_is_team = False
         self.register_buffer("gamma", torch.tensor(0.99))
         for field in dataclasses.fields(self.tensor_keys):
             key = getattr(self.tensor_keys, field.name)
@@ -394,6 +396,7 @@ class BranchingQLossBase(LossModule):
             action = action.unsqueeze(-1)
         agent_shape = (*batch, action.shape[-2], 1)
         self._reward_key, reward = self._per_agent(tensordict, [keys.reward], agent_shape, "float")
+        self._reward_is_team = tensordict.get(self._reward_key).ndim == len(batch) + 1
         term_key, terminated = self._per_agent(
             tensordict, [keys.terminated, keys.done], agent_shape, "bool"
         )
@@ -550,6 +553,13 @@ class BranchingQLossBase(LossModule):
         the robot's value of its joint action, ``V_i + mean_d Ã_i^d(s, a_d)``, as its target's
         bootstrap is built and as VDN and QMIX mix it)."""
         return chosen if self.branch_loss == "each" else chosen.mean(dim=-1, keepdim=True)
+
+    def _team_return(self, transition: Transition, how: str) -> torch.Tensor:
+        """``R`` ``[*B, 1]``: the mean or sum of the ``G_i``, or the team reward as it came
+        (a root ``[*B, 1]`` reward is already the team's)."""
+        if self._reward_is_team:
+            return transition.reward[..., 0, :]
+        return team_reduce(transition.reward, how)
 
     @staticmethod
     def _agent_target(transition: Transition, bootstrap: torch.Tensor) -> torch.Tensor:

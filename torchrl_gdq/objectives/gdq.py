@@ -238,7 +238,7 @@ class GDQLoss(BranchingQLossBase):
                 if action_fit:  # each agent's advantage masked by its own termination
                     masked = tr.nonterminal * nxt.advantage
                     bootstrap = bootstrap + team_reduce(masked, self.team_reward)
-                global_target = team_reduce(tr.reward, self.team_reward) + tr.discount * bootstrap
+                global_target = self._team_return(tr, self.team_reward) + tr.discount * bootstrap
         fitted = global_value
         if action_fit:  # the agents' value of the replayed action, through the estimator
             taken = centred_advantage(advantage.detach(), tr.action)  # [*B, N, 1]

@@ -18,7 +18,6 @@ from torchrl_gdq.objectives.common import (
     _require,
     chosen_action_value,
     run_module,
-    team_reduce,
 )
 
 MIXER_TERMINATIONS = ("agents", "survival")
@@ -179,7 +178,7 @@ class BranchingMixerDQNLoss(BranchingQLossBase):
                 alive = tr.nonterminal.mean(dim=-2)  # [*B, 1]
             else:
                 alive = tr.nonterminal.amax(dim=-2)
-            target = team_reduce(tr.reward, self.team_reward) + tr.discount * alive * next_tot
+            target = self._team_return(tr, self.team_reward) + tr.discount * alive * next_tot
         td_error = (target - q_tot).detach()
         self._write_priority(tensordict, td_error.abs())
         return TensorDict(
