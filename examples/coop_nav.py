@@ -40,7 +40,9 @@ COLUMNS = {"episode_reward": 1, "landmark_distance": 3, "collision_percentage": 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--algo", default="gdq", choices=["gdq", "qmix", "vdn", "iql"])
+    parser.add_argument(
+        "--algo", default="gdq_paper", choices=["gdq_paper", "gdq", "qmix", "vdn", "iql"]
+    )
     parser.add_argument("--quick", action="store_true", help="a few seconds: does it run?")
     parser.add_argument("overrides", nargs="*", help="key=value config overrides")
     args = parser.parse_args()
