@@ -497,7 +497,9 @@ def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ())
     """Build a config from nested ``data`` (e.g. a YAML file) and ``key=value`` overrides.
 
     ``algo: qmix`` (a section set to a string) sets that section's ``name``. Override values
-    are parsed as YAML scalars or lists (``model.num_cells=[64,64]``).
+    are parsed as YAML scalars or lists (``model.num_cells=[64,64]``). The task's preset
+    (``ENV_PRESETS``) is applied first, then the algorithm's (``ALGO_PRESETS``), then ``data``
+    and ``overrides``. Keys that are gone (``REMOVED_KEYS``) are refused with their new spelling.
 
     Examples:
         >>> cfg = config_from_dict({"algo": "vdn", "env": {"n_robots": 8}}, ["optim.lr=3e-4"])
@@ -509,6 +511,14 @@ def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ())
         >>> cfg = config_from_dict({"env": "coop_nav"}, ["optim.lr=3e-4"])
         >>> cfg.env.n_robots, cfg.model.num_cells, cfg.model.activation, cfg.optim.lr
         (3, (64, 64), 'tanh', 0.0003)
+
+        then ``algo.name`` its preset (``ALGO_PRESETS``), explicit keys winning again:
+
+        >>> paper = config_from_dict({"algo": "gdq_paper"})
+        >>> paper.algo.gdq.fit, config_from_dict({"algo": "gdq_paper"}, ["algo.gdq.fit=action"]).algo.gdq.fit
+        ('state', 'action')
+        >>> cfg.algo.name, cfg.algo.gdq.output  # coop_nav: the paper's estimator, one team value
+        ('gdq_paper', 'joint')
     """
     if not isinstance(data, dict):
         raise ConfigError(f"a config must be a mapping of keys, got {type(data).__name__}")
