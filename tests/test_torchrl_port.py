@@ -305,7 +305,7 @@ def test_value_checks_run_once_off_the_cpu_and_on_demand():
 # -- the reference loop ---------------------------------------------------------------------
 @pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::UserWarning")
 def test_qmix_vdn_loop_trains_with_gdq():
-    """TorchRL's qmix_vdn.py loop, small (2 agents, 16 iterations of 1000 frames, ~30 s on one
+    """TorchRL's qmix_vdn.py loop, small (2 agents, 16 iterations of 1000 frames, 25-45 s on one
     core; the script's own scale is 60k frames per iteration): the team's return per episode
     rises from the random policy's, about -0.5, to above 0 (about +0.6 at this seed)."""
     pytest.importorskip("vmas")
