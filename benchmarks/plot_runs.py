@@ -1,13 +1,13 @@
 """Overlay the training curves of several run folders (success and collision % vs env steps).
 
-python benchmarks/plot_runs.py runs/a runs/b --labels A B --out docs/images/compare.png
+    python benchmarks/plot_runs.py RUN_A RUN_B --labels A B --out compare.png
+
+Cost: seconds (it reads each run folder's metrics.csv; nothing is trained).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import math
 from pathlib import Path
 
 import matplotlib
@@ -15,12 +15,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-
-def read_metrics(run: Path) -> list[dict[str, float]]:
-    with (run / "metrics.csv").open() as f:
-        return [
-            {k: float(v) if v else math.nan for k, v in row.items()} for row in csv.DictReader(f)
-        ]
+from torchrl_gdq.bench.curves import read_metrics  # noqa: E402
 
 
 def main() -> None:
