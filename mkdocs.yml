@@ -93,13 +93,13 @@ plugins:
 
 nav:
   - Home: index.md
+  - Quick start: quick-start.md
   - Installation: installation.md
   - Concepts:
       - GDQ step by step: concepts/gdq.md
       - Key layout: keys.md
   - Environments:
       - Navigation: envs/navigation.md
-      - Navigation env reference: navigation-env.md
       - Cooperative navigation (particle): particle-envs.md
   - Tutorials:
       - tutorials/index.md
@@ -117,11 +117,17 @@ nav:
       - train: api/train.md
       - cli: api/cli.md
   - Benchmarks:
-      - Tables: benchmarks.md
+      - Overview: benchmarks.md
+      - Paper reproduction: benchmarks/paper-reproduction.md
+      - Cooperative navigation: benchmarks/coop-nav.md
+      - Learning speed: benchmarks/learning-speed.md
+      - Update cost: benchmarks/update-cost.md
+      - Env throughput: benchmarks/env-throughput.md
+      - Training throughput: benchmarks/training-throughput.md
       - Contributing results: contributing-results.md
       - "Paper quick protocol (2-core CPU)": results/paper_quick-2core/report.md
       - "  where it ran": results/paper_quick-2core/machine.md
       - "Cooperative navigation (2-core CPU)": results/coop_nav-2core/report.md
       - "  where it ran ": results/coop_nav-2core/machine.md
-  - GDQ stability notes: gdq-stability.md
+  - Design choices and evidence: design-choices.md
   - About these docs: about-docs.md

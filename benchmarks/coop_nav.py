@@ -87,7 +87,11 @@ def estimate_seconds(backend: str, config: dict, evaluation: EvaluationSpec) -> 
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n")[0],
+        epilog="Cost: about 2 min per VMAS run and 4 min per mpe2 run on 2 cores, two at a time: "
+        "about 1 h for both backends x 4 algorithms x 5 seeds (--dry-run prints the estimate).",
+    )
     p.add_argument("overrides", nargs="*", help="key=value overrides of every run / the sweep")
     p.add_argument("--backend", nargs="+", default=list(BACKENDS), metavar="BACKEND",
                    help="vmas, pettingzoo (alias mpe2) or both (default: vmas pettingzoo)")  # fmt: skip

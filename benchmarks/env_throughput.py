@@ -23,6 +23,9 @@ of the repeats is reported. Usage::
     python benchmarks/env_throughput.py --only 1024x8 --repeats 5 --threads 1,2
     python benchmarks/env_throughput.py --only 16x4 --impls ours-raw,ours-geodesic --threads 1 \
         --compiled-for --repeats 5
+
+Cost: about 3 min with ``--quick`` (1, 256 and 1024 envs x 8 robots), about 14 min for the
+grid at 2 threads with the compiled lidar at 256-4096 x 8 (compiling adds up to 20 s each).
 """
 
 from __future__ import annotations

@@ -66,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--budget", type=float, default=900.0, help="training seconds per run")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--results", default="runs/ablation", help="shared with ablation.py")
+    p.add_argument("--set", nargs="*", default=[], help="overrides for every run (key=value)")
     p.add_argument("--report-only", action="store_true", help="no training: the table only")
     args = p.parse_args(argv)
     results = Path(args.results)
@@ -74,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         command = [sys.executable, str(ABLATION), "--rows", *args.algos, "--robots",
                    *map(str, args.robots), *seeds, "--budget", str(args.budget), "--marks",
                    str(args.budget), "--workers", str(args.workers), "--results", str(results)]  # fmt: skip
+        command += ["--set", *args.set] if args.set else []
         subprocess.run(command, check=True)
     summaries = collect(results, args.algos, args.robots, marks=[args.budget], seeds=args.seeds)
     if not summaries:

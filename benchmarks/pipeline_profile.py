@@ -15,6 +15,9 @@ Each run uses ``threads`` torch threads per process (1 by default). Usage::
 
     python benchmarks/pipeline_profile.py                       # N=4, 60 s runs, 2 repeats
     python benchmarks/pipeline_profile.py --seconds 20 --repeats 1 algo=iql env.n_robots=2
+
+Cost: ``(1 + 2 x --repeats)`` runs of ``--seconds`` plus about 10 s of set-up each: about 6 min
+with the defaults (60 s, 2 repeats).
 """
 
 from __future__ import annotations

@@ -19,7 +19,9 @@ from torchrl_gdq.bench.curves import read_metrics  # noqa: E402
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n")[0], epilog="Cost: seconds (nothing is trained)."
+    )
     p.add_argument("runs", nargs="+", type=Path)
     p.add_argument("--labels", nargs="*")
     p.add_argument("--out", type=Path, required=True)

@@ -9,13 +9,16 @@ rotating the order) and the medians reported, since the machine is shared.
     python benchmarks/update_cost.py --quick            # about a minute on 2 busy cores
     python benchmarks/update_cost.py --threads 2 --agents 8 16
 
+Cost: about 80 s on 2 cores (25 blocks x 5 steps per algorithm and robot count), about 25 s
+with ``--quick``.
+
 Adam is ``fused=True`` for every algorithm (the per-tensor loop of the default CPU Adam
 penalises the losses with more parameter tensors, here GDQ's estimator). torchrl's
 ``QMixerLoss`` scores one categorical action per agent, so for it the branching net
 is wrapped to expose the joint action ``a_ang * K + a_lin`` with utility
 ``mean_d Q^d(s, a_d)`` (and ``mean_d max_a Q^d`` as its greedy value): the same utility that
 our ``BranchingMixerDQNLoss`` mixes (rows ``vdn``/``qmix``). torchrl's loss has no double Q,
-so it runs two agent passes per step where GDQ/IQL/ours with ``agent_target=True`` run three.
+so it runs two agent passes per step where GDQ/IQL/ours with ``delay_value=True`` run three.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ from torchrl_gdq import (
     GDQLoss,
     GlobalValueMixer,
     MultiAgentDuelingNet,
+    OthersMeanMixer,
 )
 
 F, D, K, CAPACITY = 35, 2, 5, 4096
@@ -106,30 +110,29 @@ def mixer_module(n_agents: int, mixer: str, state_dim: int) -> TensorDictModule:
 
 
 def build(name: str, n_agents: int, state_dim: int):
-    branch_loss = "mean" if name.endswith("-mean") else "each"
     if name.startswith("gdq"):
-        per_agent = name.startswith(("gdq-per-agent", "gdq-others-only"))
-        shared = name.startswith("gdq-others-only")  # V_G,i = V_i + f_c(the others' mean value)
-        estimator = TensorDictModule(
-            GlobalValueMixer(
-                n_agents,
-                per_agent=per_agent,
-                residual=shared,
-                equivariant=shared,
-                others_only=shared,
-                num_cells=() if "-linear" in name else (64, 64),
-            ),
-            in_keys=[("agents", "state_value")],
-            out_keys=["state_value"],
-        )
+        if name == "gdq":  # the navigation default: V_G,i = V_i + w mean_{j != i} V_j + b
+            estimator, fit, branch_loss = OthersMeanMixer(n_agents), "action", "mean"
+        else:  # the paper's: an MLP (two layers of 64) over all V_j
+            per_agent = "-joint" not in name
+            estimator, fit, branch_loss = (
+                GlobalValueMixer(n_agents, per_agent=per_agent),
+                "state",
+                "each",
+            )
         return GDQLoss(
             agent_net(n_agents),
-            estimator,
-            agent_target=name != "gdq-notarget",
+            TensorDictModule(
+                estimator, in_keys=[("agents", "state_value")], out_keys=["state_value"]
+            ),
+            estimator_fit=fit,
             branch_loss=branch_loss,
+            delay_value=not name.endswith("-nodelay"),
         )
     if name.startswith("iql"):
-        return BranchingDQNLoss(agent_net(n_agents), branch_loss=branch_loss)
+        return BranchingDQNLoss(
+            agent_net(n_agents), branch_loss="mean" if name == "iql-mean" else "each"
+        )
     if name.startswith("torchrl-"):
         local = TensorDictSequential(agent_net(n_agents), JointUtility())
         mixer = mixer_module(n_agents, name.split("-")[1], state_dim)
@@ -143,19 +146,28 @@ def build(name: str, n_agents: int, state_dim: int):
 
 
 ALGORITHMS = {
-    "gdq": "GDQLoss, defaults (agent target net, double Q): 3 agent passes",
-    "gdq-notarget": "GDQLoss(agent_target=False), the paper's simplification: 2 agent passes",
-    "gdq-per-agent": "GDQLoss, one V_G,i per robot (the navigation training default): 3 passes",
-    "gdq-others-only": "GDQLoss, V_G,i = V_i + one shared MLP of the others' mean V_j: 3 passes",
+    "gdq": "GDQLoss + OthersMeanMixer, action fit, branches' mean (algo=gdq): 3 agent passes",
+    "gdq_paper": "GDQLoss + GlobalValueMixer(per_agent=True), state fit (algo=gdq_paper): 3 passes",
+    "gdq_paper-joint": "GDQLoss + GlobalValueMixer, one joint V_G: 3 agent passes",
+    "gdq_paper-joint-nodelay": "the same with delay_value=False (no robot target net): 2 passes",
     "torchrl-vdn": "torchrl QMixerLoss + VDNMixer (no double Q): 2 agent passes",
     "torchrl-qmix": "torchrl QMixerLoss + QMixer (no double Q): 2 agent passes",
-    "iql": "BranchingDQNLoss, independent double DQN: 3 agent passes",
-    "gdq-others-only-linear-mean": "GDQLoss, V_G,i = V_i + a linear map of the others' mean V_j, "
-    "the branches' mean Q fitted (branch_loss='mean'): 3 passes",
+    "iql": "BranchingDQNLoss, independent double DQN, every branch fitted: 3 agent passes",
     "iql-mean": "BranchingDQNLoss(branch_loss='mean'): 3 agent passes",
     "vdn": "BranchingMixerDQNLoss + VDNMixer (double Q, per-robot masking): 3 agent passes",
     "qmix": "BranchingMixerDQNLoss + QMixer (double Q, per-robot masking): 3 agent passes",
 }
+# (numerator, denominator) of the ratio columns
+RATIOS = [
+    ("gdq", "iql-mean"),
+    ("gdq_paper", "iql"),
+    ("gdq_paper-joint", "torchrl-vdn"),
+    ("gdq_paper-joint", "torchrl-qmix"),
+    ("gdq_paper-joint-nodelay", "torchrl-vdn"),
+    ("gdq_paper-joint-nodelay", "torchrl-qmix"),
+    ("gdq_paper-joint", "vdn"),
+    ("gdq_paper-joint", "qmix"),
+]
 
 
 class Runner:
@@ -218,29 +230,14 @@ def main() -> None:
     )
     for name, label in ALGORITHMS.items():
         print(f"  {name}: {label}")
-    header = (
-        "| N | " + " | ".join(ALGORITHMS) + " | gdq / torchrl-vdn | gdq / torchrl-qmix "
-        "| gdq-notarget / torchrl-vdn | gdq-notarget / torchrl-qmix | gdq / vdn | gdq / qmix "
-        "| gdq-per-agent / iql | gdq-others-only / iql | gdq-others-only-linear-mean / iql-mean |"
-    )
+    header = "| N | " + " | ".join([*ALGORITHMS, *(f"{a} / {b}" for a, b in RATIOS)]) + " |"
     print(header)
     print("|" + "---|" * (header.count("|") - 1))
     results = {}
     for n in args.agents:
         ms = measure(n, args.batch, reps, block, warmup)
         results[n] = ms
-        vdn, qmix = ms["torchrl-vdn"], ms["torchrl-qmix"]
-        ratios = [
-            ms["gdq"] / vdn,
-            ms["gdq"] / qmix,
-            ms["gdq-notarget"] / vdn,
-            ms["gdq-notarget"] / qmix,
-            ms["gdq"] / ms["vdn"],
-            ms["gdq"] / ms["qmix"],
-            ms["gdq-per-agent"] / ms["iql"],
-            ms["gdq-others-only"] / ms["iql"],
-            ms["gdq-others-only-linear-mean"] / ms["iql-mean"],
-        ]
+        ratios = [ms[a] / ms[b] for a, b in RATIOS]
         print(
             f"| {n} | "
             + " | ".join(f"{ms[a]:.2f}" for a in ALGORITHMS)

@@ -16,6 +16,7 @@ import importlib
 import importlib.util
 import os
 import pkgutil
+import re
 import shutil
 import subprocess
 import sys
@@ -92,6 +93,7 @@ def test_broken_link_and_reference_fail_the_build(tmp_path):
     shutil.copytree(ROOT / "docs", work / "docs")
     for name in ("torchrl_gdq", "examples"):
         (work / name).symlink_to(ROOT / name, target_is_directory=True)
+    (work / "README.md").symlink_to(ROOT / "README.md")  # the quick start includes its set-up
     with (work / "docs" / "installation.md").open("a") as page:
         page.write(
             "\n[a page](no-such-page.md), [an anchor](index.md#no-such-anchor) and "
@@ -103,6 +105,72 @@ def test_broken_link_and_reference_fail_the_build(tmp_path):
     assert "no-such-page.md" in out
     assert "no-such-anchor" in out
     assert "torchrl_gdq.objectives.NoSuchLoss" in out
+
+
+MAX_PAGE_LINES = 500
+# the words of a work diary, spelled in two parts so that this file does not match itself
+DIARY_WORDS = re.compile(r"\b(" + "ses" + "sion|done" + r"-when)\b", re.IGNORECASE)
+# run folders a command of the package writes by default; any other runs/... path is a diary's
+OWN_RUN_FOLDERS = re.compile(
+    r"runs/(<|`|bench/|custom_map/|compare_qmix/|gdq-n4-|ablation(?![\w-]))"
+)
+DIARY_FILES = ("DESIGN" + ".md", "TORCHRL-NOTES" + ".md", "gdq-" + "stability")
+
+
+def _text_files() -> list[Path]:
+    """The files the product is made of: docs, benchmarks, tests, examples, package, README.
+    ``docs/results/`` holds generated reports, whose provenance section is the report code's."""
+    files = [ROOT / "README.md"]
+    for top in ("docs", "benchmarks", "tests", "torchrl_gdq", "examples"):
+        files += [p for p in (ROOT / top).rglob("*") if p.suffix in (".md", ".py", ".yml", ".yaml")]
+    return [p for p in files if "results" not in p.relative_to(ROOT).parts[1:2]]
+
+
+def test_no_doc_page_is_over_500_lines():
+    long = {
+        str(p.relative_to(ROOT)): n
+        for p in (ROOT / "docs").rglob("*.md")
+        if (n := len(p.read_text().splitlines())) > MAX_PAGE_LINES
+    }
+    assert not long, f"pages over {MAX_PAGE_LINES} lines (split them by topic): {long}"
+
+
+def test_the_product_speaks_of_itself_not_of_its_making():
+    hits = []
+    for path in _text_files():
+        for number, line in enumerate(path.read_text().splitlines(), 1):
+            if DIARY_WORDS.search(line):
+                hits.append(f"{path.relative_to(ROOT)}:{number}: {line.strip()}")
+    assert not hits, "work-diary words (say what the thing is and does):\n" + "\n".join(hits)
+
+
+def test_pages_cite_no_notes_and_no_diary_run_folders():
+    pages = [
+        ROOT / "README.md",
+        *(ROOT / "docs").rglob("*.md"),
+        *(ROOT / "benchmarks").glob("*.py"),
+    ]
+    hits = []
+    for path in pages:
+        if "results" in path.relative_to(ROOT).parts[1:2]:
+            continue
+        text = path.read_text()
+        hits += [f"{path.relative_to(ROOT)}: cites {name}" for name in DIARY_FILES if name in text]
+        for match in re.finditer(r"runs/\S*", text):
+            if not OWN_RUN_FOLDERS.match(match.group()):
+                hits.append(f"{path.relative_to(ROOT)}: {match.group()}")
+        hits += [
+            f"{path.relative_to(ROOT)}: commit {h}" for h in re.findall(r"`([0-9a-f]{7,40})`", text)
+        ]
+    assert not hits, "\n".join(hits)
+
+
+def test_the_diary_check_finds_what_it_must(tmp_path):
+    """The checks above could fail: they catch a planted diary line."""
+    assert DIARY_WORDS.search("as measured in " + "Ses" + "sion 12")
+    assert DIARY_WORDS.search("the " + "done" + "-when is met")
+    assert not DIARY_WORDS.search("a sessional worker")
+    assert not OWN_RUN_FOLDERS.match("runs/s19/plan.txt") and OWN_RUN_FOLDERS.match("runs/<name>/")
 
 
 # ------------------------------------------------------------------------------ (b) tutorials
