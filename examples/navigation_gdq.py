@@ -11,6 +11,8 @@ overridden on the command line::
 
 Outputs go to ``runs/<name>/``: config.yaml, metrics.csv, eval.csv, learning_curve.png,
 diagnostics.png, eval.gif and checkpoints (``torchrl-gdq resume runs/<name>`` continues).
+``python docs/_scripts/make_pictures.py --run runs/<name>`` draws the README's animation of the
+trained robots on the unseen map and copies the run's learning curve.
 """
 
 from __future__ import annotations

@@ -6,7 +6,9 @@
 (b) every tutorial script under ``examples/`` in its short mode (``--quick``), each well under
     60 s on two cores;
 (c) the docstring examples of every public module as doctests (those of
-    ``tests/test_install.py``'s list run there, not twice).
+    ``tests/test_install.py``'s list run there, not twice);
+(d) no page over 500 lines, and docs, benchmarks, tests, examples and package code that speak
+    of the package, not of its making (no work-diary words, notes or diary run folders).
 """
 
 from __future__ import annotations
@@ -107,6 +109,7 @@ def test_broken_link_and_reference_fail_the_build(tmp_path):
     assert "torchrl_gdq.objectives.NoSuchLoss" in out
 
 
+# ------------------------------------------------------------------------------ (d) the words
 MAX_PAGE_LINES = 500
 # the words of a work diary, spelled in two parts so that this file does not match itself
 DIARY_WORDS = re.compile(r"\b(" + "ses" + "sion|done" + r"-when)\b", re.IGNORECASE)
