@@ -11,7 +11,7 @@ steps, collision %), mean ± std over seeds.
     python benchmarks/learning_speed.py --report-only
 
 Cost: algorithms x robot counts x seeds runs of ``--budget`` seconds (default 900) plus about
-40 s each, two at a time: the default 4 x 2 x 3 = 24 runs are about 3.2 h on 2 cores.
+40 s each, two at a time: the default 4 x 2 x 3 = 24 runs are about 3.1 h on 2 cores.
 """
 
 from __future__ import annotations
