@@ -130,4 +130,5 @@ nav:
       - "Cooperative navigation (2-core CPU)": results/coop_nav-2core/report.md
       - "  where it ran ": results/coop_nav-2core/machine.md
   - Design choices and evidence: design-choices.md
+  - Changelog: changelog.md
   - About these docs: about-docs.md
