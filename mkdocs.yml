@@ -119,9 +119,7 @@ nav:
   - Benchmarks:
       - Tables: benchmarks.md
       - Contributing results: contributing-results.md
-      - "Paper quick protocol (2-core CPU)": results/paper_quick-2core/report.md
-      - "  where it ran": results/paper_quick-2core/machine.md
-      - "Cooperative navigation (2-core CPU)": results/coop_nav-2core/report.md
-      - "  where it ran ": results/coop_nav-2core/machine.md
+      - Published results: results/index.md
+      - "Smoke protocol tiny (2-core CPU; not a result)": results/tiny-2core/report.md
   - GDQ stability notes: gdq-stability.md
   - About these docs: about-docs.md

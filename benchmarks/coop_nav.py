@@ -4,18 +4,19 @@
     python benchmarks/coop_nav.py --backend vmas --seeds 0 1 2   # one backend, fewer seeds
     python benchmarks/coop_nav.py --dry-run                      # the runs and what they cost
     python benchmarks/coop_nav.py --quick                        # seconds: does it all run?
-    python benchmarks/coop_nav.py --report-only --publish docs/results/coop_nav-2core
+    python benchmarks/coop_nav.py --report-only --publish docs/results
 
 Each backend is one sweep of ``torchrl_gdq.bench.sweep`` (``benchmarks/protocols/
 coop_nav_vmas.yaml`` and ``coop_nav_pettingzoo.yaml``: frame budgets, so that runs compare on a
 loaded machine) into ``RESULTS/<backend>/`` (one folder per run, resumable: rerun the same
 command after an interruption; finished runs are skipped, killed ones continue from their last
 checkpoint). Every run ends with a greedy evaluation. The report
-(:func:`torchrl_gdq.bench.report.write_coop_nav_report`) goes to ``RESULTS/report/``: reward,
+(:func:`torchrl_gdq.bench.report.write_report`) goes to ``RESULTS/report/``: reward,
 distance from the landmarks and collision % as mean ± std and IQM with 95 % bootstrap CIs, for
 the greedy evaluation and for the last 100 training episodes; the ordering of the algorithms;
 marl-eval JSON, CSV, learning curves; the command, machine and wall time per run. ``--publish
-DIR`` copies the report (no checkpoints) to ``DIR``. Extra ``key=value`` arguments change every
+ROOT`` makes a contribution folder per backend, ``ROOT/coop_nav_<backend>-<machine>`` (see
+``docs/contributing-results.md``). Extra ``key=value`` arguments change every
 run (``algo.n_step=5``) or the sweep (``evaluation.steps=200``).
 """
 
@@ -109,7 +110,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--results", help="results folder (default runs/bench/coop_nav, --quick: "
                    "runs/bench/coop_nav_quick)")  # fmt: skip
-    p.add_argument("--publish", help="copy the report here (e.g. docs/results/coop_nav-2core)")
+    p.add_argument("--publish", metavar="ROOT", help="publish each backend's runs into ROOT "
+                   "(docs/results/coop_nav_<backend>-<machine>)")  # fmt: skip
+    p.add_argument("--machine", help="machine label of --publish (default: <cores>core)")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap replications (default 2000)")
     p.add_argument("--report-only", action="store_true", help="no training: the report only")
     p.add_argument("--dry-run", action="store_true", help="list the runs and their cost")
@@ -244,19 +247,18 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"failed: {backend}/{name}: {err}", file=sys.stderr)
                 status = 1
 
-    from torchrl_gdq.bench.report import publish, write_coop_nav_report
+    from torchrl_gdq.bench.contribution import publish_and_check
+    from torchrl_gdq.bench.report import write_report
 
-    command = _command(args, backends, seeds)
-    try:
-        files = write_coop_nav_report([results / b for b in backends], results / "report",
-                                      reps=args.reps, command=command)  # fmt: skip
-    except FileNotFoundError as err:
-        print(f"error: no report: {err}", file=sys.stderr)
+    done = [results / b for b in backends if list((results / b).glob("*/result.json"))]
+    if not done:
+        print(f"error: no report: no finished run in {results}", file=sys.stderr)
         return 1
+    files = write_report(done, results / "report", reps=args.reps,
+                         command=_command(args, backends, seeds))  # fmt: skip
     print(f"report: {files['report.md']}")
-    if args.publish:
-        dest = publish(files, args.publish, command, results)
-        print(f"published to {dest}: commit it with git add {dest}")
+    for folder in done if args.publish else ():
+        status = publish_and_check(folder, args.publish, args.machine, args.reps) or status
     return status
 
 

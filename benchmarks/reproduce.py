@@ -3,15 +3,16 @@
     python benchmarks/reproduce.py quick                  # < 1 h on 2 cores (18 runs x 270 s)
     python benchmarks/reproduce.py full                   # 120 runs of 500k frames (days on 2 cores)
     python benchmarks/reproduce.py full --ray-address auto --workers 64
-    python benchmarks/reproduce.py quick --publish docs/results/paper_quick-<machine>
+    python benchmarks/reproduce.py quick --publish docs/results   # docs/results/paper_quick-<machine>
     python benchmarks/reproduce.py quick --dry-run        # the runs and the stated cost
 
 The protocols are ``benchmarks/protocols/paper_quick.yaml`` and ``paper_full.yaml``; results go
 to ``runs/bench/paper_<protocol>/`` (one folder per run, resumable: rerun the same command after
-an interruption) and the report to its ``report/`` folder. ``--publish DIR`` copies the report
-(markdown, marl-eval JSON, CSV, PNG; no checkpoints) to ``DIR`` for committing, with a
-``machine.md`` describing where it ran. Extra ``key=value`` arguments change the sweep, e.g.
-``axes.seed=[0,1]`` or ``time_budget_s=120``.
+an interruption) and the report to its ``report/`` folder. ``--publish ROOT`` copies the runs'
+data (no checkpoints) with a manifest and the report into the contribution folder
+``ROOT/<protocol>-<machine>`` and says whether it is fit to commit (``torchrl-gdq report
+--check``). Extra ``key=value`` arguments change the sweep, e.g. ``axes.seed=[0,1]`` or
+``time_budget_s=120`` (a sweep with overrides is not publishable).
 """
 
 from __future__ import annotations
@@ -34,14 +35,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2, help="runs at once (default 2)")
     parser.add_argument("--ray-address", help="a Ray cluster ('auto', 'ray://host:10001')")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
-    parser.add_argument("--publish", help="copy the report here (e.g. docs/results/<name>)")
+    parser.add_argument("--publish", metavar="ROOT", help="publish into ROOT (e.g. docs/results)")
+    parser.add_argument("--machine", help="machine label of --publish (default: <cores>core)")
     parser.add_argument("--report-only", action="store_true", help="no training: report only")
     parser.add_argument("--dry-run", action="store_true", help="list the runs, run nothing")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     os.environ.setdefault("WANDB_MODE", "offline")
 
-    from torchrl_gdq.bench.report import publish, write_report
+    from torchrl_gdq.bench.contribution import publish_and_check
+    from torchrl_gdq.bench.report import write_report
     from torchrl_gdq.bench.sweep import SweepError, load_sweep, plan_runs, run_sweep
 
     try:
@@ -74,8 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     files = write_report(results, reps=args.reps, command=command)
     print(f"report: {files['report.md']}")
     if args.publish:
-        dest = publish(files, args.publish, command, results)
-        print(f"published to {dest}: commit it with git add {dest}")
+        status = publish_and_check(results, args.publish, args.machine, args.reps) or status
     return status
 
 

@@ -1,5 +1,6 @@
 """Benchmarks: rliable statistics on hand-checked arrays, the report of a fixture results folder,
-sweep planning, resume of an interrupted sweep, a tiny local sweep end to end, Ray."""
+sweep planning, resume of an interrupted sweep, a tiny local sweep end to end, contribution
+folders: their check, their merge, and the committed ones remade from their data."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from conftest import needs_rliable, rliable_missing
 
 from torchrl_gdq.bench.sweep import (
@@ -174,7 +176,7 @@ def _write_fixture(root: Path, short_run: str = "qmix-n8-s2") -> Path:
             result = {
                 "format": 1, "name": name, "env": "navigation", "algo": algo, "n_robots": n,
                 "seed": seed, "map": "train", "frames": last, "updates": 10,
-                "train_time_s": 60.0 + seed, "epochs_per_robot": 50 / n,
+                "train_time_s": 60.0 + seed, "wall_time_s": 70.0 + seed, "epochs_per_robot": 50 / n,
                 "train": {"success": succ - 5, "collision": coll + 2, "reward": reward - 1,
                           "steps": steps, "epochs": 50.0},
                 "eval": {"test": {"success": succ, "collision": coll, "timeout": 100 - succ - coll,
@@ -303,8 +305,7 @@ def test_sweep_file_errors_name_the_problem():
 
 
 def test_ray_address_without_ray_is_a_clear_error(tmp_path, monkeypatch):
-    if importlib.util.find_spec("ray") is not None:
-        pytest.skip("ray is installed: test_ray_local_cluster covers the Ray path")
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if it were not installed
     with pytest.raises(SweepError, match="needs Ray, which is not installed"):
         run_sweep(_tiny_sweep(algos=("gdq",), seeds=(0,)), tmp_path, ray_address="auto",
                   progress=False)  # fmt: skip
@@ -443,16 +444,6 @@ def test_workers_of_a_killed_sweep_stop(tmp_path):
         sweep.stdout.close()
 
 
-@pytest.mark.skipif(importlib.util.find_spec("ray") is None,
-                    reason="ray is not installed (optional: pip install ray)")  # fmt: skip
-def test_ray_local_cluster(tmp_path):
-    summary = run_sweep(_tiny_sweep(algos=("gdq",), seeds=(0, 1)), tmp_path, workers=2,
-                        ray_address="local", progress=False)  # fmt: skip
-    assert summary.ok, summary.failed
-    assert set(summary.started) == {"gdq-n2-s0", "gdq-n2-s1"}
-    assert (tmp_path / "gdq-n2-s1" / "result.json").is_file()
-
-
 @needs_rliable
 def test_reproduce_script_dry_run_and_publish(tmp_path, capsys):
     spec = importlib.util.spec_from_file_location("reproduce", ROOT / "benchmarks" / "reproduce.py")
@@ -461,14 +452,24 @@ def test_reproduce_script_dry_run_and_publish(tmp_path, capsys):
     assert reproduce.main(["quick", "--dry-run"]) == 0
     assert "18 runs" in capsys.readouterr().out
     results = _write_fixture(tmp_path / "results")
-    publish = tmp_path / "docs" / "results" / "fixture"
+    (results / "sweep.yaml").write_text(yaml.safe_dump(
+        {"name": "fixture", "axes": {"algo": ["gdq", "qmix"], "n_robots": [4, 8],
+                                     "seed": [0, 1, 2]}}))  # fmt: skip
     argv = ["full", "--results", str(results), "--report-only", "--reps", "50",
-            "--publish", str(publish)]  # fmt: skip
-    assert reproduce.main(argv) == 0
-    for name in ("report.md", "marl_eval.json", "results.csv", "learning_curves.png", "machine.md"):
-        assert (publish / name).is_file(), name
-    assert "python benchmarks/reproduce.py full" in (publish / "machine.md").read_text()
-    assert not list(publish.glob("**/ckpt-*"))
+            "--publish", str(tmp_path / "published"), "--machine", "box"]  # fmt: skip
+    assert reproduce.main(argv) == 1  # published, but not fit to commit: see below
+    dest = tmp_path / "published" / "fixture-box"
+    for name in ("report.md", "marl_eval.json", "results.csv", "manifest.json", "sweep.yaml",
+                 "gdq-n4-s0/result.json", "gdq-n4-s0/metrics.csv", "learning_curves.png"):  # fmt: skip
+        assert (dest / name).is_file(), name
+    assert not list(dest.glob("**/ckpt-*")) and not (dest / "unfinished-run").exists()
+    manifest = json.loads((dest / "manifest.json").read_text())
+    assert manifest["seeds"] == [0, 1, 2] and manifest["cost"]["runs"] == 12
+    assert manifest["cost"]["train_time_s"] == pytest.approx(4 * (60 + 61 + 62))
+    # the fixture records no commit and no protocol file: both named
+    err = capsys.readouterr().err
+    assert "not a git commit" in err and "protocol file '' not found" in err
+    assert "[fixture-box](fixture-box/report.md)" in (dest.parent / "index.md").read_text()
 
 
 def test_cli_bench_dry_run_and_errors(tmp_path, capsys):
@@ -478,3 +479,133 @@ def test_cli_bench_dry_run_and_errors(tmp_path, capsys):
     assert "120 runs" in out and "iql-n8-s9" in out and "cost:" in out
     assert cli_main(["bench", str(PROTOCOLS / "tiny.yaml"), "algo.n_step=0", "--dry-run"]) == 2
     assert "algo.n_step=0" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- contributions
+RESULTS = ROOT / "docs" / "results"
+PUBLISHED = sorted(p.parent for p in RESULTS.glob("*/manifest.json"))
+
+
+def _same_csv(a: Path, b: Path) -> None:
+    """Equal CSV files, numbers within 1e-9 (the last digits of a bootstrap may differ)."""
+    ra, rb = list(csv.reader(a.open())), list(csv.reader(b.open()))
+    assert len(ra) == len(rb) and ra[0] == rb[0], a.name
+    for row_a, row_b in zip(ra[1:], rb[1:], strict=True):
+        for x, y in zip(row_a, row_b, strict=True):
+            try:
+                fx, fy = float(x), float(y)
+            except ValueError:
+                assert x == y, (a.name, x, y)
+            else:
+                assert fx == pytest.approx(fy, rel=1e-9, abs=1e-9, nan_ok=True), (a.name, x, y)
+
+
+def test_docs_results_hold_contributions():
+    assert PUBLISHED, "docs/results holds no contribution folder (no */manifest.json)"
+    assert not [p for p in RESULTS.iterdir() if p.is_dir() and p not in PUBLISHED]
+
+
+@needs_rliable
+@pytest.mark.parametrize("folder", PUBLISHED, ids=lambda p: p.name)
+def test_published_tables_are_what_their_data_give(folder, tmp_path):
+    """Every committed report is remade from the folder's data alone and must be equal."""
+    from torchrl_gdq.bench.contribution import check_contribution
+    from torchrl_gdq.bench.report import write_report
+
+    assert check_contribution(folder) == []
+    files = write_report(folder, out_dir=tmp_path)
+    for name in ("report.md", "marl_eval.json"):
+        assert files[name].read_text() == (folder / name).read_text(), (
+            f"{folder.name}/{name} is not what its data give: run `torchrl-gdq report "
+            f"docs/results/{folder.name}` and commit the result"
+        )
+    for name in ("results.csv", "summary.csv", "poi.csv"):
+        _same_csv(files[name], folder / name)
+    assert {p.name for p in files.values()} <= {p.name for p in folder.iterdir()}
+
+
+def test_published_index_is_generated(tmp_path):
+    from torchrl_gdq.bench.contribution import write_index
+
+    for folder in PUBLISHED:
+        (tmp_path / folder.name).mkdir()
+        for name in ("manifest.json", "sweep.yaml"):
+            shutil.copy2(folder / name, tmp_path / folder.name / name)
+    assert write_index(tmp_path).read_text() == (RESULTS / "index.md").read_text()
+
+
+@pytest.fixture
+def tiny_copy(tmp_path):
+    """A copy of the committed tiny-protocol contribution, to break."""
+    (src,) = [p for p in PUBLISHED if p.name.startswith("tiny-")]
+    return Path(shutil.copytree(src, tmp_path / src.name))
+
+
+def _edit_json(path: Path, **changes) -> None:
+    path.write_text(json.dumps({**json.loads(path.read_text()), **changes}, indent=2))
+
+
+def test_check_names_what_is_missing_or_dirty(tiny_copy, capsys):
+    from torchrl_gdq.bench.contribution import check_contribution
+
+    assert check_contribution(tiny_copy) == []
+    manifest = json.loads((tiny_copy / "manifest.json").read_text())
+    _edit_json(tiny_copy / "manifest.json", commit=manifest["commit"] + "+dirty",
+               protocol_sha256="0" * 64, overrides=["total_frames=64"])  # fmt: skip
+    (tiny_copy / "gdq-n2-s1" / "result.json").unlink()
+    (tiny_copy / "qmix-n2-s0" / "metrics.csv").unlink()
+    (tiny_copy / "summary.csv").unlink()
+    (tiny_copy / "qmix-n2-s1" / "ckpt-0000000256").mkdir()
+    problems = "\n".join(check_contribution(tiny_copy))
+    for named in (
+        f"dirty commit {manifest['commit']}+dirty",
+        "protocol hash mismatch: benchmarks/protocols/tiny.yaml has sha256",
+        "made with overrides ['total_frames=64']",
+        "missing seed 1: no gdq-n2-s1/result.json",
+        "missing file qmix-n2-s0/metrics.csv",
+        "missing file summary.csv",
+        "checkpoints ['qmix-n2-s1/ckpt-0000000256']",
+    ):
+        assert named in problems
+    # a run made from another commit, or with another config, is named too
+    _edit_json(tiny_copy / "manifest.json", **manifest)
+    result = json.loads((tiny_copy / "gdq-n2-s0" / "result.json").read_text())
+    result["machine"]["git"] = "f" * 40
+    result["config"]["optim"]["lr"] = 0.5
+    _edit_json(tiny_copy / "gdq-n2-s0" / "result.json", **result)
+    problems = "\n".join(check_contribution(tiny_copy))
+    assert f"gdq-n2-s0 was made from commit {'f' * 40}" in problems
+    assert "run gdq-n2-s0: its result.json was made with another config (optim.lr" in problems
+    assert cli_main(["report", "--check", str(tiny_copy)]) == 1
+    assert "missing seed 1" in capsys.readouterr().out
+    assert "missing file manifest.json" in check_contribution(tiny_copy.parent)[0]
+
+
+@needs_rliable
+def test_two_machines_merge_apart_or_pooled(tiny_copy, tmp_path):
+    from torchrl_gdq.bench.report import write_report
+
+    other = Path(shutil.copytree(tiny_copy, tmp_path / "tiny-8core"))
+    _edit_json(other / "manifest.json", machine="8core")
+    for folder in (tiny_copy, other):  # the protocol keeps machines apart
+        sweep = yaml.safe_load((folder / "sweep.yaml").read_text())
+        (folder / "sweep.yaml").write_text(yaml.safe_dump({**sweep, "machines": "separate"}))
+    with pytest.raises(ValueError, match="give out_dir"):
+        write_report([tiny_copy, other])
+    md = write_report([tiny_copy, other], tmp_path / "apart", reps=50)["report.md"].read_text()
+    label = json.loads((tiny_copy / "manifest.json").read_text())["machine"]
+    assert f"| GDQ | 2 ({label}) |" in md and "| GDQ | 2 (8core) |" in md
+    for folder in (tiny_copy, other):  # pooled: one row, the seeds of both
+        sweep = yaml.safe_load((folder / "sweep.yaml").read_text())
+        (folder / "sweep.yaml").write_text(yaml.safe_dump({**sweep, "machines": "pooled"}))
+    files = write_report([tiny_copy, other], tmp_path / "pooled", reps=50)
+    md = files["report.md"].read_text()
+    assert "| GDQ | 2 |" in md and "(8core)" not in md and "| 4/4 |" in md
+    seeds = json.loads(files["marl_eval.json"].read_text())["navigation"]["n2"]["gdq"]
+    assert set(seeds) == {"seed_0", "seed_1", "seed_0_8core", "seed_1_8core"}
+    # folders of two versions of one protocol do not merge
+    _edit_json(other / "manifest.json")
+    sweep = yaml.safe_load((other / "sweep.yaml").read_text())
+    (other / "sweep.yaml").write_text(yaml.safe_dump({**sweep, "protocol_sha256": "1" * 64}))
+    with pytest.raises(ValueError, match="different versions of protocol 'tiny'"):
+        write_report([tiny_copy, other], tmp_path / "bad", reps=50)

@@ -72,11 +72,11 @@ def _write_fixture(root: Path, short_run: str = "qmix-n3-s2") -> list[Path]:
 
 @needs_rliable
 def test_report_of_hand_made_results(tmp_path):
-    from torchrl_gdq.bench.report import write_coop_nav_report
+    from torchrl_gdq.bench.report import write_report
 
     dirs = _write_fixture(tmp_path / "results")
     out = tmp_path / "report"
-    files = write_coop_nav_report(dirs, out, reps=100, command="coop fixture", plots=False)
+    files = write_report(dirs, out, reps=100, command="coop fixture", plots=False)
     assert set(files) == {"marl_eval.json", "results.csv", "summary.csv", "poi.csv", "report.md"}
 
     # summary: mean and sample std of 3 seeds by hand; the IQM of 3 values is their mean
@@ -192,8 +192,9 @@ def test_quick_end_to_end(coop_nav, tmp_path, capsys):
     """``--quick``: 2 algorithms x 1 seed on VMAS in this process, the report, the publication."""
     results, publish = tmp_path / "results", tmp_path / "published"
     argv = ["--quick", "--backend", "vmas", "--algos", "gdq", "iql", "--workers", "0",
-            "--results", str(results), "--reps", "50", "--no-progress", "--publish", str(publish)]  # fmt: skip
-    assert coop_nav.main(argv) == 0
+            "--results", str(results), "--reps", "50", "--no-progress", "--publish", str(publish),
+            "--machine", "box"]  # fmt: skip
+    assert coop_nav.main(argv) == 1  # published, but a --quick sweep is not the protocol
     for algo in ("gdq", "iql"):
         result = json.loads((results / "vmas" / f"{algo}-n3-s0" / "result.json").read_text())
         assert result["env"] == "coop_nav" and result["config"]["env"]["backend"] == "vmas"
@@ -202,16 +203,14 @@ def test_quick_end_to_end(coop_nav, tmp_path, capsys):
     md = (results / "report" / "report.md").read_text()
     assert "coop_nav_vmas-quick" in md and "| IQL | VMAS |" in md
     assert "python benchmarks/coop_nav.py --backend vmas --algos gdq iql --seeds 0 --quick" in md
-    for name in (
-        "report.md",
-        "marl_eval.json",
-        "results.csv",
-        "summary.csv",
-        "learning_curves.png",
-    ):
-        assert (publish / name).is_file(), name
-    assert (publish / "learning_curves.png").read_bytes()[:4] == b"\x89PNG"
-    assert not list(publish.glob("**/ckpt-*"))
+    dest = publish / "coop_nav_vmas-quick-box"
+    for name in ("report.md", "marl_eval.json", "results.csv", "summary.csv", "manifest.json",
+                 "learning_curves.png", "gdq-n3-s0/result.json", "iql-n3-s0/metrics.csv"):  # fmt: skip
+        assert (dest / name).is_file(), name
+    assert (dest / "learning_curves.png").read_bytes()[:4] == b"\x89PNG"
+    assert not list(dest.glob("**/ckpt-*"))
+    err = capsys.readouterr().err
+    assert "not publishable: made with overrides" in err and "missing seed" not in err
     # rerun: both runs are finished, nothing trains again
-    assert coop_nav.main(argv) == 0
+    assert coop_nav.main(argv) == 1
     assert "report:" in capsys.readouterr().out

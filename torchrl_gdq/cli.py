@@ -8,6 +8,9 @@ Examples::
     torchrl-gdq resume runs/gdq-n4-s0
     torchrl-gdq bench benchmarks/protocols/paper_quick.yaml --workers 2 --report
     torchrl-gdq report runs/bench/paper_quick --reps 2000
+    torchrl-gdq bench benchmarks/protocols/tiny.yaml --publish docs/results
+    torchrl-gdq report --check docs/results/tiny-2core
+    torchrl-gdq report docs/results/paper_quick-2core docs/results/paper_quick-8core --out merged
 """
 
 from __future__ import annotations
@@ -109,42 +112,59 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     )
     for name, err in summary.failed.items():
         print(f"  failed: {name}: {err} (see {results / name / 'error.json'})", file=sys.stderr)
-    if args.report and any((Path(r.run_dir) / "result.json").is_file() for r in runs):
-        try:
-            from torchrl_gdq.bench.report import write_report
-        except ImportError as err:
-            print(f"torchrl-gdq: error: no report: {err}", file=sys.stderr)
-            return 1
-        command = f"torchrl-gdq report {results}" + (
-            f" --reps {args.reps}" if args.reps != 2000 else ""
-        )
-        files = write_report(results, reps=args.reps, command=command)
+    if not (args.report or args.publish):
+        return 0 if summary.ok else 1
+    if not any((Path(r.run_dir) / "result.json").is_file() for r in runs):
+        return 1
+    try:
+        from torchrl_gdq.bench.contribution import publish_and_check
+        from torchrl_gdq.bench.report import write_report
+    except ImportError as err:
+        print(f"torchrl-gdq: error: no report: {err}", file=sys.stderr)
+        return 1
+    if args.report:
+        files = write_report(results, reps=args.reps)
         print(f"report: {files['report.md']}")
+    if args.publish and publish_and_check(results, args.publish, args.machine, args.reps):
+        return 1
     return 0 if summary.ok else 1
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
+    from torchrl_gdq.bench.contribution import (
+        ContributionError,
+        check_contribution,
+        is_contribution,
+        write_index,
+    )
+
+    if args.check:
+        bad = 0
+        for folder in args.results_dirs:
+            problems = check_contribution(folder)
+            print(f"{folder}: " + ("ok" if not problems else f"{len(problems)} problem(s)"))
+            for problem in problems:
+                print(f"  {problem}")
+            bad += bool(problems)
+        return 1 if bad else 0
     from torchrl_gdq.bench.report import write_report
 
-    command = f"torchrl-gdq report {args.results_dir}"
-    if args.reps != 2000:
-        command += f" --reps {args.reps}"
-    if args.x != "frames":
-        command += f" --x {args.x}"
     try:
         files = write_report(
-            args.results_dir,
+            args.results_dirs,
             out_dir=args.out,
             reps=args.reps,
             seed=args.seed,
             eval_map=args.map,
             reference=args.reference,
             curve_x=args.x,
-            command=command,
         )
-    except (FileNotFoundError, ImportError) as err:
+    except (FileNotFoundError, ImportError, ContributionError) as err:
         print(f"torchrl-gdq: error: {err}", file=sys.stderr)
         return 2
+    folder = Path(args.results_dirs[0])
+    if args.out is None and is_contribution(folder):
+        print(f"index: {write_index(folder.parent)}")
     text = files["report.md"].read_text()
     table = text.split("## ", 2)[1] if "## " in text else text
     print("## " + table.strip())
@@ -195,11 +215,27 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
     b.add_argument("--dry-run", action="store_true", help="list the runs and the cost, run nothing")
     b.add_argument("--report", action="store_true", help="write the report when done")
-    b.add_argument("--reps", type=int, default=2000, help="bootstrap replications (--report)")
+    b.add_argument("--reps", type=int, default=2000, help="bootstrap replications (reports)")
+    b.add_argument(
+        "--publish",
+        metavar="ROOT",
+        help="copy the runs' data into ROOT/<protocol>-<machine> with its report",
+    )
+    b.add_argument("--machine", help="machine label of --publish (default: <cores>core)")
     b.set_defaults(func=_cmd_bench)
-    rp = sub.add_parser("report", help="tables, marl-eval JSON, CSV and plots of a sweep")
-    rp.add_argument("results_dir")
-    rp.add_argument("--out", help="output folder (default: RESULTS_DIR/report)")
+    rp = sub.add_parser("report", help="tables, marl-eval JSON, CSV and plots of results folders")
+    rp.add_argument(
+        "results_dirs",
+        nargs="+",
+        metavar="DIR",
+        help="sweep results folders or contribution folders (several: one report)",
+    )
+    rp.add_argument(
+        "--check",
+        action="store_true",
+        help="check contribution folders (clean commit, every seed and file)",
+    )
+    rp.add_argument("--out", help="output folder (default: the contribution folder, or DIR/report)")
     rp.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
     rp.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     rp.add_argument("--map", help="evaluation map of the tables (default: the sweep's first)")

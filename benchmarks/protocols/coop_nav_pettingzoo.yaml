@@ -42,5 +42,6 @@ evaluation:
   steps: 500                    # 20 episodes per env
   num_envs: 4
   seed: 12345
+machines: pooled                # a frame budget: runs of any machine are comparable
 keep_checkpoints: last
 keep_final_buffer: false

@@ -43,5 +43,6 @@ evaluation:
   steps: 500                    # 20 episodes per env
   num_envs: 16
   seed: 12345                   # the same episodes for every algorithm and seed
+machines: pooled                # a frame budget: runs of any machine are comparable
 keep_checkpoints: last
 keep_final_buffer: false

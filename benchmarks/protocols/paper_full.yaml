@@ -11,12 +11,11 @@ description: >-
   over each robot's last 100 epochs, then a greedy evaluation on the unseen `test` map with the
   same goal sequence for every run: reward, steps, collision % (Table I).
 cost: >-
-  120 runs of 500k frames, about 145 run-hours on a shared 2-core AMD EPYC (load ~6, one torch
-  thread a run, measured 25-s rates of this network: 124 frames/s with N = 4, 85 with N = 8;
-  N = 2 taken as N = 4): ~3.6 h per (algorithm, seed) over N = 2, 4, 8, so ~3 days with
-  --workers 2 on 2 cores, ~1.5 on an idle 2-core machine, ~2.5 h on a 64-core Ray cluster
-  (--workers 64; the N = 8 runs, ~1.6 h each, set the floor). Disk: up to ~2.5 GB per running
-  N = 8 run (the 200k-transition replay buffer, with observation windows, in its checkpoint),
+  Computed from the budget, not measured: 120 runs x 500k frames = 60M frames. At this
+  network's rates at one torch thread on a shared 2-core AMD EPYC (124 frames/s with N = 4, 85
+  with N = 8; N = 2 taken as N = 4) that is about 145 run-hours: ~3 days with --workers 2 on
+  2 cores, ~2.5 h on a 64-core Ray cluster (--workers 64; the N = 8 runs, ~1.6 h each, set the
+  floor). Disk: up to ~2.5 GB per running N = 8 run (the replay buffer in its checkpoint),
   ~10 MB per finished run.
 base:
   env.name: navigation
@@ -41,5 +40,6 @@ evaluation:
   steps: 1000
   num_envs: 8
   seed: 12345
+machines: pooled                # a frame budget: runs of any machine are comparable
 keep_checkpoints: last
 keep_final_buffer: false

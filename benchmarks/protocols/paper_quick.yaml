@@ -10,10 +10,9 @@ description: >-
   the same goal sequence for every run (1000 steps x 8 envs). It shows the protocol and the
   trends; it is far too short to reach the paper's success rates.
 cost: >-
-  18 runs x (270 s of training + ~30-45 s of start-up, checkpoints and evaluation) / 2 workers
-  = ~48 min on 2 cores (AMD EPYC, shared), plus ~1 min for the report. Frames per run depend
-  on the CPU: ~55k (N=4) and ~40k (N=8) under a load of 5 on 2 cores, about twice that on an
-  idle machine. Disk: ~0.1-0.3 GB while running, ~10 MB per finished run.
+  Computed from the budget, not measured: 18 runs x 270 s of training = 81 min of training,
+  ~41 min with --workers 2, plus each run's start-up, checkpoints and greedy evaluation. The
+  frames a run reaches depend on the CPU (a time budget), so machines are reported apart.
 base:
   env.name: navigation
   time_budget_s: 270            # the budget of each run (training time, wall clock)
@@ -35,5 +34,6 @@ evaluation:
   steps: 1000
   num_envs: 8
   seed: 12345                   # the same goals for every algorithm and seed
+machines: separate              # a time budget: a faster machine trains further
 keep_checkpoints: last
 keep_final_buffer: false

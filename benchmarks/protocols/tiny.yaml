@@ -1,10 +1,16 @@
-# A smoke test of the sweep machinery, not a measurement: 2 algorithms x 2 seeds, 2 robots,
-# 256 frames each (a few seconds per run). The tests run the same sweep.
+# A smoke protocol, not a measurement: 2 algorithms x 2 seeds, 2 robots, 256 frames per run.
+# It checks that runs, resume, evaluation, the report and a contribution folder work end to end;
+# its published folder (docs/results/tiny-2core) is the example of the results format.
+#   torchrl-gdq bench benchmarks/protocols/tiny.yaml --publish docs/results
 name: tiny
 description: >-
-  Smoke sweep: GDQ and QMIX, N = 2, seeds 0 and 1, 256 frames per run; checks that runs,
-  resume, evaluation and the report work end to end. Its numbers mean nothing.
-cost: "4 runs of ~5 s each plus ~10 s of start-up per worker; under a minute with --workers 2"
+  Smoke protocol (not a result): GDQ and QMIX, N = 2, seeds 0 and 1, 256 frames per run;
+  checks that runs, resume, evaluation and the report work end to end. Its numbers mean
+  nothing.
+cost: >-
+  Measured: 45 s of CPU (user + system) for the 4 runs, the sweep and its start-up, 2 min 14 s
+  of wall time with --workers 2 on a 2-core AMD EPYC under a load of ~7 (6-8 s of training and
+  16-37 s of wall time per run, with the greedy evaluation).
 base:
   env.name: navigation
   env.num_envs: 2
@@ -31,5 +37,6 @@ evaluation:
   steps: 150
   num_envs: 2
   seed: 12345
+machines: pooled                # a frame budget: runs of any machine are comparable
 keep_checkpoints: last
 keep_final_buffer: false

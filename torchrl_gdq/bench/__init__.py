@@ -1,13 +1,21 @@
-"""Benchmarks: multi-seed sweeps (local processes or Ray), rliable statistics, reports.
+"""Benchmarks: protocols run as resumable multi-seed sweeps, rliable statistics, reports, and
+contribution folders that anyone can add to ``docs/results``.
 
-- :mod:`torchrl_gdq.bench.sweep`: :func:`run_sweep` over algorithms x robot counts x seeds x
-  maps from one YAML file, resumable, each run ending with a greedy unseen-map evaluation.
-- :mod:`torchrl_gdq.bench.stats`: mean ± std, IQM with stratified-bootstrap CIs and the
+- :mod:`~torchrl_gdq.bench.protocol`: the protocol (sweep) file and its runs.
+- :mod:`~torchrl_gdq.bench.run`: one run: train or continue, evaluate greedily, ``result.json``.
+- :mod:`~torchrl_gdq.bench.provenance`: the commit, versions and machine of a run.
+- :mod:`~torchrl_gdq.bench.sweep`: :func:`run_sweep` in local processes, in-process or on Ray.
+- :mod:`~torchrl_gdq.bench.stats`: mean ± std, IQM with stratified-bootstrap CIs and the
   probability of improvement, all computed by ``rliable``.
-- :mod:`torchrl_gdq.bench.report`: marl-eval JSON, CSV, the paper's Table I and plots.
+- :mod:`~torchrl_gdq.bench.results`, :mod:`~torchrl_gdq.bench.marl_eval`,
+  :mod:`~torchrl_gdq.bench.tables`, :mod:`~torchrl_gdq.bench.plots`: the runs a report reads,
+  the marl-eval JSON, the shared tables, the PNG plots.
+- :mod:`~torchrl_gdq.bench.navigation_report`, :mod:`~torchrl_gdq.bench.coop_nav_report`: the
+  two reports; :mod:`~torchrl_gdq.bench.report`: :func:`write_report` of one or several folders.
+- :mod:`~torchrl_gdq.bench.contribution`: the contribution folder, its manifest and its check.
 
-``stats`` and ``report`` need the ``bench`` extra (``pip install -e '.[bench]'``); they are
-imported on first use so that the sweep runs without it.
+The reports need the ``bench`` extra (``pip install -e '.[bench]'``); they are imported on
+first use so that the sweep runs without it.
 """
 
 from torchrl_gdq.bench.sweep import (

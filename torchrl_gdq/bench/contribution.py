@@ -1,0 +1,338 @@
+"""Contributed results: one folder per protocol x machine, its manifest, its check, the index.
+
+A contribution folder, ``docs/results/<protocol>-<machine>/``, is the unit of contribution:
+
+- ``manifest.json``: the protocol's name, file and sha256, the package version and the one
+  clean commit every run was made from, the torch and torchrl versions, the machine (CPU, GPU,
+  cores), the seeds, the budget per run and the measured cost (:func:`manifest_of`);
+- ``sweep.yaml``: the resolved protocol, as the sweep wrote it;
+- ``<run>/result.json`` and ``<run>/metrics.csv`` for every run the protocol plans: the final
+  greedy evaluation, the end-of-training metrics and the learning curve (no checkpoints);
+- the report made from these alone: ``report.md``, ``marl_eval.json``, ``results.csv``,
+  ``summary.csv``, ``poi.csv`` and the PNG plots (``torchrl-gdq report DIR`` remakes them).
+
+:func:`publish` makes one from a finished sweep's results folder, :func:`check_contribution`
+names what makes a folder unfit to publish (a dirty commit, a missing seed or file, a protocol
+that changed since the runs), and :func:`write_index` lists the folders of ``docs/results``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from torchrl_gdq.bench.protocol import SweepError, load_sweep, plan_runs, sha256_of, sweep_from_dict
+from torchrl_gdq.bench.provenance import gpu_model
+from torchrl_gdq.bench.run import RESULT_FILE, check_same_config
+
+__all__ = [
+    "INDEX",
+    "MANIFEST",
+    "ContributionError",
+    "check_contribution",
+    "default_machine",
+    "is_contribution",
+    "manifest_of",
+    "publish",
+    "publish_and_check",
+    "repo_path",
+    "write_index",
+]
+
+MANIFEST = "manifest.json"
+MANIFEST_FORMAT = 1
+INDEX = "index.md"
+RUN_FILES = (RESULT_FILE, "metrics.csv")  # the raw data of one run
+REPORT_FILES = ("report.md", "marl_eval.json", "results.csv", "summary.csv")
+MANIFEST_KEYS = ("format", "protocol", "protocol_file", "protocol_sha256", "overrides",
+                 "machines", "machine", "commit", "torchrl_gdq", "torch", "torchrl", "python",
+                 "hardware", "seeds", "runs", "budget_per_run", "cost")  # fmt: skip
+_REPO = Path(__file__).resolve().parents[2]
+
+
+class ContributionError(ValueError):
+    """A contribution folder that cannot be published or merged (the message says why)."""
+
+
+def is_contribution(folder: str | Path) -> bool:
+    """Whether ``folder`` is a contribution folder (it holds a ``manifest.json``)."""
+    return (Path(folder) / MANIFEST).is_file()
+
+
+def repo_path(path: str | Path) -> str:
+    """``path`` relative to the repository (or the working directory) when inside it, in
+    POSIX form: how a report and a manifest name a file, the same on every machine."""
+    path = Path(path).resolve()
+    for root in (_REPO, Path.cwd().resolve()):
+        if path.is_relative_to(root):
+            return path.relative_to(root).as_posix()
+    return path.as_posix()
+
+
+def _find(relative: str) -> Path | None:
+    for root in (_REPO, Path.cwd()):
+        if (root / relative).is_file():
+            return root / relative
+    return None
+
+
+def default_machine() -> str:
+    """A machine's label for a folder name: ``<cores>core``, with ``-<gpu>`` under CUDA.
+
+    Example:
+        >>> default_machine().endswith("core") or "-" in default_machine()
+        True
+    """
+    gpu = gpu_model()
+    label = f"{os.cpu_count()}core"
+    if gpu != "none":
+        label += "-" + "".join(c for c in gpu.split()[-1].lower() if c.isalnum())
+    return label
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    return json.loads(path.read_text())
+
+
+def _sweep_of(folder: Path) -> Any:
+    path = folder / "sweep.yaml"
+    if not path.is_file():
+        raise ContributionError(f"{folder} has no sweep.yaml: is it a sweep's results folder?")
+    return sweep_from_dict(yaml.safe_load(path.read_text()) or {})
+
+
+def manifest_of(results_dir: str | Path, machine: str) -> dict[str, Any]:
+    """The manifest of a sweep's results folder: what :func:`check_contribution` reads.
+
+    The provenance comes from the runs' own ``result.json`` (each records the commit, the
+    versions and the machine it ran on); ``cost`` is measured: the sum and the largest of the
+    runs' training and wall times.
+    """
+    results_dir = Path(results_dir)
+    sweep = _sweep_of(results_dir)
+    names = [r.name for r in plan_runs(sweep, results_dir)]
+    results = [_read_json(results_dir / n / RESULT_FILE) for n in names
+               if (results_dir / n / RESULT_FILE).is_file()]  # fmt: skip
+    if not results:
+        raise ContributionError(f"{results_dir} holds no finished run of {sweep.name}")
+
+    def one(key: str) -> Any:
+        values = sorted({str(r["machine"].get(key)) for r in results})
+        return values[0] if len(values) == 1 else values
+
+    cfgs = [r["config"] for r in results]
+    return {
+        "format": MANIFEST_FORMAT,
+        "protocol": sweep.name,
+        "protocol_file": repo_path(sweep.protocol_file) if sweep.protocol_file else "",
+        "protocol_sha256": sweep.protocol_sha256,
+        "overrides": list(sweep.overrides),
+        "machines": sweep.machines,
+        "machine": machine,
+        "commit": one("git"),
+        "torchrl_gdq": one("torchrl_gdq"),
+        "torch": one("torch"),
+        "torchrl": one("torchrl"),
+        "python": one("python"),
+        "hardware": {
+            "cpu": one("cpu"),
+            "gpu": one("gpu"),
+            "cores": one("cores"),
+            "device": sorted({str(c.get("device")) for c in cfgs}),
+            "platform": one("platform"),
+        },  # fmt: skip
+        "seeds": sorted({int(r["seed"]) for r in results}),
+        "runs": [r["name"] for r in results],
+        "budget_per_run": {
+            "total_frames": sorted({c["total_frames"] for c in cfgs}),
+            "time_budget_s": sorted({c["time_budget_s"] for c in cfgs}),
+        },  # fmt: skip
+        "cost": {
+            "runs": len(results),
+            "train_time_s": round(sum(r["train_time_s"] for r in results), 1),
+            "wall_time_s": round(sum(r["wall_time_s"] for r in results), 1),
+            "max_wall_time_s": round(max(r["wall_time_s"] for r in results), 1),
+        },
+    }
+
+
+def publish(
+    results_dir: str | Path, root: str | Path, machine: str | None = None, reps: int = 2000
+) -> Path:
+    """Copy a sweep's raw data into the contribution folder ``root/<protocol>-<machine>``, make
+    its report and refresh ``root/index.md``.
+
+    Copies ``sweep.yaml`` and each finished run's ``result.json`` and ``metrics.csv`` (never a
+    checkpoint) and writes ``manifest.json``; a run folder already there is replaced. Whether
+    the folder is fit to commit is :func:`check_contribution`'s to say.
+
+    Returns:
+        the contribution folder.
+    """
+    results_dir = Path(results_dir)
+    machine = machine or default_machine()
+    if not machine or any(not (c.isalnum() or c in "-_.") for c in machine):
+        raise ContributionError(f"machine label {machine!r}: use letters, digits, '-', '_', '.'")
+    manifest = manifest_of(results_dir, machine)
+    dest = Path(root) / f"{manifest['protocol']}-{machine}"
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(results_dir / "sweep.yaml", dest / "sweep.yaml")
+    for name in manifest["runs"]:
+        run = dest / name
+        if run.is_dir():
+            shutil.rmtree(run)
+        run.mkdir()
+        for f in RUN_FILES:
+            if (results_dir / name / f).is_file():
+                shutil.copy2(results_dir / name / f, run / f)
+    (dest / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    from torchrl_gdq.bench.report import write_report  # the bench extra (rliable)
+
+    write_report(dest, reps=reps)
+    write_index(root)
+    return dest
+
+
+def publish_and_check(
+    results_dir: str | Path, root: str | Path, machine: str | None = None, reps: int = 2000
+) -> int:
+    """:func:`publish`, then print the folder and what :func:`check_contribution` finds in it
+    (on stderr). Returns 0 when it is fit to commit, else 1 (a command's exit status)."""
+    dest = publish(results_dir, root, machine, reps)
+    problems = check_contribution(dest)
+    print(f"published to {dest}" + ("" if problems else ": fit to commit (git add it)"))
+    for problem in problems:
+        print(f"  not publishable: {problem}", file=sys.stderr)
+    return 1 if problems else 0
+
+
+def check_contribution(folder: str | Path) -> list[str]:
+    """What makes ``folder`` unfit to publish, one sentence each; empty when it is fit.
+
+    Checked: the manifest and its keys; the protocol file exists and has the manifest's sha256
+    (else the protocol changed since the runs); no overrides; one clean commit (no ``+dirty``)
+    for every run, the manifest's; every run the protocol plans is there with its
+    ``result.json`` and ``metrics.csv``, made with the protocol's config; the manifest's seeds;
+    the report's files; no checkpoints; the folder's name ``<protocol>-<machine>``.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return [f"{folder} is not a folder"]
+    if not is_contribution(folder):
+        return [f"missing file {MANIFEST}: publish the results with "
+                "`torchrl-gdq bench PROTOCOL --publish docs/results`"]  # fmt: skip
+    try:
+        manifest = _read_json(folder / MANIFEST)
+    except json.JSONDecodeError as err:
+        return [f"{MANIFEST} is not valid JSON: {err}"]
+    missing = [k for k in MANIFEST_KEYS if k not in manifest]
+    if missing:
+        return [f"{MANIFEST} lacks {', '.join(missing)}: publish the folder again"]
+    problems = []
+    expected = f"{manifest['protocol']}-{manifest['machine']}"
+    if folder.name != expected:
+        problems.append(f"folder name {folder.name!r}: expected {expected!r} "
+                        "(<protocol>-<machine>)")  # fmt: skip
+    protocol = _find(manifest["protocol_file"]) if manifest["protocol_file"] else None
+    if protocol is None:
+        problems.append(f"protocol file {manifest['protocol_file']!r} not found in the repository")
+    elif sha256_of(protocol) != manifest["protocol_sha256"]:
+        problems.append(
+            f"protocol hash mismatch: {manifest['protocol_file']} has sha256 "
+            f"{sha256_of(protocol)[:12]}, the runs were made with {manifest['protocol_sha256'][:12]}"
+            " (the protocol changed since: rerun it)"
+        )
+    if manifest["overrides"]:
+        problems.append(f"made with overrides {manifest['overrides']}: a contribution runs the "
+                        "protocol as its file says")  # fmt: skip
+    commit = manifest["commit"]
+    if not isinstance(commit, str):
+        problems.append(f"runs from several commits {commit}: one clean commit per contribution")
+    elif commit.endswith("+dirty"):
+        problems.append(f"dirty commit {commit}: the runs were made with uncommitted changes "
+                        "(commit them, then rerun the protocol)")  # fmt: skip
+    elif commit == "unknown" or len(commit) != 40:
+        problems.append(f"commit {commit!r}: not a git commit (run from a git checkout)")
+    if protocol is not None:
+        problems += _check_runs(folder, protocol, manifest)
+    for name in REPORT_FILES:
+        if not (folder / name).is_file():
+            problems.append(f"missing file {name}: make the report with `torchrl-gdq report "
+                            f"{repo_path(folder)}`")  # fmt: skip
+    ckpts = sorted(p.relative_to(folder).as_posix() for p in folder.glob("*/ckpt-*"))
+    if ckpts:
+        problems.append(f"checkpoints {ckpts[:3]}: a contribution holds no checkpoints")
+    return problems
+
+
+def _check_runs(folder: Path, protocol: Path, manifest: dict[str, Any]) -> list[str]:
+    """Every planned run present, complete, of the manifest's commit and the protocol's config."""
+    problems = []
+    try:
+        planned = plan_runs(load_sweep(protocol, manifest["overrides"]), folder)
+    except SweepError as err:
+        return [f"protocol {protocol}: {err}"]
+    seeds = sorted({r.seed for r in planned})
+    if manifest["seeds"] != seeds:
+        problems.append(f"manifest seeds {manifest['seeds']}: the protocol has {seeds}")
+    names = {r.name for r in planned}
+    extra = sorted(p.parent.name for p in folder.glob(f"*/{RESULT_FILE}")
+                   if p.parent.name not in names)  # fmt: skip
+    if extra:
+        problems.append(f"runs {extra} are not in the protocol")
+    for spec in planned:
+        run = folder / spec.name
+        if not (run / RESULT_FILE).is_file():
+            problems.append(f"missing seed {spec.seed}: no {spec.name}/{RESULT_FILE}")
+            continue
+        if not (run / "metrics.csv").is_file():
+            problems.append(f"missing file {spec.name}/metrics.csv (the learning curve)")
+        result = _read_json(run / RESULT_FILE)
+        git = result.get("machine", {}).get("git")
+        if git != manifest["commit"]:
+            problems.append(f"{spec.name} was made from commit {git}, the manifest says "
+                            f"{manifest['commit']}")  # fmt: skip
+        try:
+            check_same_config(spec, result["config"], RESULT_FILE)
+        except SweepError as err:
+            problems.append(str(err).split(". Use a new")[0])
+    return problems
+
+
+def write_index(root: str | Path) -> Path:
+    """Write ``root/index.md``: every contribution folder under ``root``, with its protocol,
+    machine, code, runs and measured cost, linked to its report. Returns its path."""
+    root = Path(root)
+    lines = [
+        "# Published results",
+        "",
+        "Generated by `torchrl-gdq report` from the folders below (one per protocol x machine); "
+        "each links to its report.",
+        "",
+        "| Results | Protocol | Machine | Code | Runs (seeds) | Cost measured (wall, all runs) |",
+        "|---|---|---|---|---|---|",
+    ]
+    descriptions = []
+    for folder in sorted(p.parent for p in root.glob(f"*/{MANIFEST}")):
+        m = _read_json(folder / MANIFEST)
+        hw = m["hardware"]
+        machine = f"{hw['cpu']}, {hw['cores']} cores, GPU {hw['gpu']}"
+        cost = m["cost"]
+        lines.append(
+            f"| [{folder.name}]({folder.name}/report.md) | `{m['protocol_file']}` | {machine} | "
+            f"torchrl_gdq {m['torchrl_gdq']}, `{str(m['commit'])[:12]}` | {cost['runs']} "
+            f"({', '.join(map(str, m['seeds']))}) | {cost['wall_time_s']:.0f} s |"
+        )
+        description = str(_sweep_of(folder).description).strip()
+        if description:
+            descriptions += [f"- **{folder.name}**: {description}"]
+    lines += ["", *descriptions, ""] if descriptions else [""]
+    path = root / INDEX
+    path.write_text("\n".join(lines))
+    return path
