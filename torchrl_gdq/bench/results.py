@@ -106,11 +106,13 @@ _ALGO_ORDER = ("gdq", "qmix", "vdn", "iql")
 
 
 def task_of(result: dict[str, Any]) -> str:
+    """A navigation run's task: ``n<N>``, or ``<map>-n<N>`` for another training map."""
     n = result["n_robots"]
     return f"n{n}" if result["map"] == "train" else f"{result['map']}-n{n}"
 
 
 def backend_of(result: dict[str, Any]) -> str:
+    """A cooperative-navigation run's backend (``vmas`` or ``pettingzoo``)."""
     return str(result.get("config", {}).get("env", {}).get("backend", "vmas"))
 
 
@@ -186,10 +188,12 @@ def load_results(results_dir: str | Path) -> list[dict[str, Any]]:
 
 
 def algo_key(algo: str) -> tuple[int, str]:
+    """Sort key of algorithms: GDQ, QMIX, VDN, IQL, then the others by name."""
     return (_ALGO_ORDER.index(algo) if algo in _ALGO_ORDER else len(_ALGO_ORDER), algo)
 
 
 def eval_map_of(runs: list[dict[str, Any]], eval_map: str | None) -> str:
+    """``eval_map``, else the first evaluation map of the runs (``test`` without one)."""
     if eval_map is not None:
         return eval_map
     for r in runs:
@@ -200,6 +204,7 @@ def eval_map_of(runs: list[dict[str, Any]], eval_map: str | None) -> str:
 
 
 def eval_score(result: dict[str, Any], eval_map: str, metric: str) -> float:
+    """A run's greedy evaluation ``metric`` on ``eval_map`` (NaN when it has none)."""
     return float(result.get("eval", {}).get(eval_map, {}).get(metric, math.nan))
 
 

@@ -31,10 +31,12 @@ __all__ = [
 
 
 def fmt(value: float, decimals: int) -> str:
+    """``value`` to ``decimals`` digits; ``n/a`` when it is not finite."""
     return "n/a" if not math.isfinite(value) else f"{value:.{decimals}f}"
 
 
 def pm(mean: float, std: float, decimals: int) -> str:
+    """``mean ± std`` (``mean`` alone without a std; ``n/a`` without a mean)."""
     if not math.isfinite(mean):
         return "n/a"
     if not math.isfinite(std):
@@ -43,18 +45,21 @@ def pm(mean: float, std: float, decimals: int) -> str:
 
 
 def ci(point: float, lo: float, hi: float, decimals: int) -> str:
+    """``point [lo, hi]``: an estimate with its confidence interval."""
     if not math.isfinite(point):
         return "n/a"
     return f"{point:.{decimals}f} [{lo:.{decimals}f}, {hi:.{decimals}f}]"
 
 
 def md_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A markdown table of ``head`` and ``rows`` (cells already formatted)."""
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     return "\n".join(lines)
 
 
 def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    """Write dict ``rows`` as CSV, the columns in the order they first appear."""
     fields: list[str] = []
     for row in rows:
         fields += [k for k in row if k not in fields]
