@@ -567,15 +567,16 @@ def test_check_names_what_is_missing_or_dirty(tiny_copy, capsys):
         "checkpoints ['qmix-n2-s1/ckpt-0000000256']",
     ):
         assert named in problems
-    # a run made from another commit, or with another config, is named too
+    # a run made from another commit, or filed under another run's name, is named too
     _edit_json(tiny_copy / "manifest.json", **manifest)
     result = json.loads((tiny_copy / "gdq-n2-s0" / "result.json").read_text())
-    result["machine"]["git"] = "f" * 40
-    result["config"]["optim"]["lr"] = 0.5
+    result["machine"]["git"], result["seed"] = "f" * 40, 5
     _edit_json(tiny_copy / "gdq-n2-s0" / "result.json", **result)
     problems = "\n".join(check_contribution(tiny_copy))
     assert f"gdq-n2-s0 was made from commit {'f' * 40}" in problems
-    assert "run gdq-n2-s0: its result.json was made with another config (optim.lr" in problems
+    assert (
+        "gdq-n2-s0/result.json holds the run {'algo': 'gdq', 'n_robots': 2, 'seed': 5" in problems
+    )
     assert cli_main(["report", "--check", str(tiny_copy)]) == 1
     assert "missing seed 1" in capsys.readouterr().out
     assert "missing file manifest.json" in check_contribution(tiny_copy.parent)[0]

@@ -27,9 +27,16 @@ from typing import Any
 
 import yaml
 
-from torchrl_gdq.bench.protocol import SweepError, load_sweep, plan_runs, sha256_of, sweep_from_dict
+from torchrl_gdq.bench.protocol import (
+    SweepError,
+    plan_runs,
+    run_grid,
+    run_name,
+    sha256_of,
+    sweep_from_dict,
+)
 from torchrl_gdq.bench.provenance import gpu_model
-from torchrl_gdq.bench.run import RESULT_FILE, check_same_config
+from torchrl_gdq.bench.run import RESULT_FILE
 
 __all__ = [
     "INDEX",
@@ -218,7 +225,7 @@ def check_contribution(folder: str | Path) -> list[str]:
     Checked: the manifest and its keys; the protocol file exists and has the manifest's sha256
     (else the protocol changed since the runs); no overrides; one clean commit (no ``+dirty``)
     for every run, the manifest's; every run the protocol plans is there with its
-    ``result.json`` and ``metrics.csv``, made with the protocol's config; the manifest's seeds;
+    ``result.json`` and ``metrics.csv``, each the run its name says; the manifest's seeds;
     the report's files; no checkpoints; the folder's name ``<protocol>-<machine>``.
     """
     folder = Path(folder)
@@ -272,36 +279,44 @@ def check_contribution(folder: str | Path) -> list[str]:
 
 
 def _check_runs(folder: Path, protocol: Path, manifest: dict[str, Any]) -> list[str]:
-    """Every planned run present, complete, of the manifest's commit and the protocol's config."""
-    problems = []
+    """Every run the protocol's axes name is present, complete and of the manifest's commit.
+
+    The runs are named from the protocol file's axes alone (with the manifest's overrides), not
+    from configs resolved by today's code: a change of a default does not unpublish a folder,
+    whose commit says which code made it."""
+    data = yaml.safe_load(protocol.read_text()) or {}
     try:
-        planned = plan_runs(load_sweep(protocol, manifest["overrides"]), folder)
-    except SweepError as err:
-        return [f"protocol {protocol}: {err}"]
-    seeds = sorted({r.seed for r in planned})
+        axes = sweep_from_dict(data, manifest["overrides"]).axes
+    except SweepError as err:  # a key today's code does not know: name the runs anyway
+        axes = {k: v if isinstance(v, list) else [v] for k, v in (data.get("axes") or {}).items()}
+        if not axes:
+            return [f"protocol {manifest['protocol_file']}: {err}"]
+    planned = run_grid(axes)
+    problems = []
+    seeds = sorted({v["seed"] for v in planned})
     if manifest["seeds"] != seeds:
         problems.append(f"manifest seeds {manifest['seeds']}: the protocol has {seeds}")
-    names = {r.name for r in planned}
+    names = {run_name(**v) for v in planned}
     extra = sorted(p.parent.name for p in folder.glob(f"*/{RESULT_FILE}")
                    if p.parent.name not in names)  # fmt: skip
     if extra:
         problems.append(f"runs {extra} are not in the protocol")
-    for spec in planned:
-        run = folder / spec.name
+    for values in planned:
+        name = run_name(**values)
+        run = folder / name
         if not (run / RESULT_FILE).is_file():
-            problems.append(f"missing seed {spec.seed}: no {spec.name}/{RESULT_FILE}")
+            problems.append(f"missing seed {values['seed']}: no {name}/{RESULT_FILE}")
             continue
         if not (run / "metrics.csv").is_file():
-            problems.append(f"missing file {spec.name}/metrics.csv (the learning curve)")
+            problems.append(f"missing file {name}/metrics.csv (the learning curve)")
         result = _read_json(run / RESULT_FILE)
+        got = {k: result.get(k) for k in values}
+        if got != values:
+            problems.append(f"{name}/{RESULT_FILE} holds the run {got}, expected {values}")
         git = result.get("machine", {}).get("git")
         if git != manifest["commit"]:
-            problems.append(f"{spec.name} was made from commit {git}, the manifest says "
+            problems.append(f"{name} was made from commit {git}, the manifest says "
                             f"{manifest['commit']}")  # fmt: skip
-        try:
-            check_same_config(spec, result["config"], RESULT_FILE)
-        except SweepError as err:
-            problems.append(str(err).split(". Use a new")[0])
     return problems
 
 

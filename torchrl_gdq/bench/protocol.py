@@ -57,6 +57,7 @@ __all__ = [
     "SweepSpec",
     "load_sweep",
     "plan_runs",
+    "run_grid",
     "run_name",
     "sha256_of",
     "sweep_from_dict",
@@ -65,6 +66,7 @@ __all__ = [
 AXES = ("algo", "n_robots", "seed", "map")
 # the config key each axis sets
 _AXIS_KEYS = {"algo": "algo.name", "n_robots": "env.n_robots", "seed": "seed", "map": "env.map"}
+DEFAULT_AXES = {"algo": ["gdq"], "n_robots": [4], "seed": [0], "map": ["train"]}
 MACHINES = ("separate", "pooled")
 _PROVENANCE_KEYS = ("protocol_file", "protocol_sha256", "overrides")
 
@@ -190,10 +192,7 @@ def sweep_from_dict(data: dict[str, Any], overrides: Sequence[str] = ()) -> Swee
     for key in _AXIS_KEYS.values():
         if key in base:
             raise SweepError(f"base sets {key!r}, which an axis sets: put it under axes instead")
-    axes.setdefault("algo", ["gdq"])
-    axes.setdefault("n_robots", [4])
-    axes.setdefault("seed", [0])
-    axes.setdefault("map", ["train"])
+    axes = {**DEFAULT_AXES, **axes}
     for k, values in axes.items():
         if not values:
             raise SweepError(f"axis {k!r} is empty")
@@ -279,6 +278,22 @@ def run_name(algo: str, n_robots: int, seed: int, map: str = "train") -> str:
     return name
 
 
+def run_grid(axes: dict[str, list[Any]]) -> list[dict[str, Any]]:
+    """The axis values of every run, seed-major (missing axes take :data:`DEFAULT_AXES`).
+
+    Example:
+        >>> [run_name(**v) for v in run_grid({"algo": ["gdq", "qmix"], "seed": [0, 1]})]
+        ['gdq-n4-s0', 'qmix-n4-s0', 'gdq-n4-s1', 'qmix-n4-s1']
+    """
+    axes = {**DEFAULT_AXES, **axes}
+    return [
+        {"algo": algo, "n_robots": n, "seed": seed, "map": map_}
+        for seed, map_, n, algo in itertools.product(
+            axes["seed"], axes["map"], axes["n_robots"], axes["algo"]
+        )
+    ]
+
+
 def plan_runs(spec: SweepSpec, results_dir: str | Path) -> list[RunSpec]:
     """Every run of the sweep, in a fixed order (seed-major, so that early results cover all
     algorithms and robot counts), each with a validated config.
@@ -289,12 +304,9 @@ def plan_runs(spec: SweepSpec, results_dir: str | Path) -> list[RunSpec]:
     from torchrl_gdq.train.config import ConfigError, config_from_dict
 
     results_dir = Path(results_dir)
-    axes = spec.axes
     runs = []
-    for seed, map_, n, algo in itertools.product(
-        axes["seed"], axes["map"], axes["n_robots"], axes["algo"]
-    ):
-        values = {"algo": algo, "n_robots": n, "seed": seed, "map": map_}
+    for values in run_grid(spec.axes):
+        algo, n, seed, map_ = (values[a] for a in AXES)
         name = run_name(algo, n, seed, map_)
         config = dict(spec.base)
         for axis, value in values.items():
