@@ -10,7 +10,7 @@ Examples::
     torchrl-gdq report runs/bench/paper_quick --reps 2000
     torchrl-gdq bench benchmarks/protocols/tiny.yaml --publish docs/results
     torchrl-gdq report --check docs/results/tiny-2core
-    torchrl-gdq report docs/results/paper_quick-2core docs/results/paper_quick-8core --out merged
+    torchrl-gdq report docs/results/paper_quick-<machine-a> docs/results/paper_quick-<machine-b> --out merged
 """
 
 from __future__ import annotations
