@@ -1,4 +1,10 @@
-"""Fast batched 2-D lidar: all rays of all robots of all envs in one pass.
+"""The robots' 2-D lidar: a fast batched scan, and the codec that turns ranges into observations.
+
+The sensor is a Turtlebot3's LDS as the navigation env uses it (``N_RAYS`` rays over ``FOV_DEG``,
+ranges clipped to ``[MIN_RANGE, MAX_RANGE]``); :func:`encode_lidar` / :func:`decode_lidar` map
+clipped ranges to the observation's lidar entries and back (``LIDAR_ENCODINGS``).
+
+:class:`Lidar` casts all rays of all robots of all envs in one pass.
 
 The scan is computed in each robot's own frame, in *inverse distance* form, with float
 arithmetic only (no boolean masks, no ``torch.where``: on CPU both cost 10-30x an arithmetic
@@ -36,7 +42,66 @@ from torch import Tensor
 
 from torchrl_gdq.envs.geometry import StaticScene
 
-__all__ = ["Lidar", "lidar_angles"]
+__all__ = [
+    "FOV_DEG",
+    "LIDAR_ENCODINGS",
+    "MAX_RANGE",
+    "MIN_RANGE",
+    "N_RAYS",
+    "Lidar",
+    "decode_lidar",
+    "encode_lidar",
+    "lidar_angles",
+]
+
+N_RAYS = 33
+FOV_DEG = 240.0
+MIN_RANGE = 0.12
+MAX_RANGE = 3.5
+# name -> (clipped ranges -> observation, observation -> ranges); see encode_lidar
+_LIDAR_CODECS = {
+    "range": (lambda r: r.mul_(1.0 / MAX_RANGE), lambda v: v * MAX_RANGE),
+    "inverse": (lambda r: MIN_RANGE / r, lambda v: MIN_RANGE / v),
+    "log": (
+        lambda r: r.div_(MIN_RANGE).log_().div_(math.log(MAX_RANGE / MIN_RANGE)),
+        lambda v: MIN_RANGE * torch.exp(v * math.log(MAX_RANGE / MIN_RANGE)),
+    ),
+}
+LIDAR_ENCODINGS = tuple(_LIDAR_CODECS)
+
+
+def _lidar_codec(encoding: str):
+    if encoding not in _LIDAR_CODECS:
+        raise ValueError(f"lidar encoding {encoding!r} is not one of {LIDAR_ENCODINGS}")
+    return _LIDAR_CODECS[encoding]
+
+
+def encode_lidar(ranges: Tensor, encoding: str = "inverse") -> Tensor:
+    """The lidar part of an observation from ranges in metres (any shape), clipped to the sensor.
+
+    ``"inverse"`` (the navigation env's default): ``0.12 / r`` in ``[0.034, 1]``, 1 at the
+    sensor's minimum range, so the centimetres next to an obstacle span most of the input;
+    ``"range"``: ``r / 3.5`` in ``[0.034, 1]``; ``"log"``: ``log(r / 0.12) / log(3.5 / 0.12)``
+    in ``[0, 1]``.
+
+    Examples:
+        >>> r = torch.tensor([0.05, 0.24, 3.5, 9.0])
+        >>> encode_lidar(r, "inverse")
+        tensor([1.0000, 0.5000, 0.0343, 0.0343])
+    """
+    return _lidar_codec(encoding)[0](ranges.clamp(MIN_RANGE, MAX_RANGE))
+
+
+def decode_lidar(values: Tensor, encoding: str = "inverse") -> Tensor:
+    """The clipped ranges (m) that :func:`encode_lidar` turned into ``values``.
+
+    Examples:
+        >>> r = torch.tensor([0.12, 1.0, 3.5])
+        >>> torch.allclose(decode_lidar(encode_lidar(r, "log"), "log"), r)
+        True
+    """
+    return _lidar_codec(encoding)[1](values)
+
 
 _BIG = 1e15
 _SQRT_BIG = math.sqrt(_BIG)

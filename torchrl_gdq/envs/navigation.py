@@ -13,11 +13,9 @@ start pose of that epoch, or at a free pose when another robot is too close to i
 per-epoch timeout (not terminal: it keeps its pose and gets a new goal). The env itself only
 ends at its horizon (root ``truncated``).
 
-torchrl 0.15 only resets nested done entries when the root ``done`` is absent: with a root
-``done`` (ours: the horizon) ``EnvBase.any_done`` and ``_terminated_or_truncated`` let the root
-prevail and a crashed robot would never be respawned. :class:`NestedResetMixin` fixes that for
-this env (``any_done`` also writes ``(group, "_reset")``, and a reset's output, which is the
-env's full current state, replaces the input everywhere).
+Starts, goals and free poses are drawn by :class:`~torchrl_gdq.envs.sampling.PoseSampler`, the
+lidar and its observation codec live in :mod:`torchrl_gdq.envs.lidar`, and the per-robot
+respawns go through torchrl with :class:`~torchrl_gdq.envs.compat.NestedResetMixin`.
 """
 
 from __future__ import annotations
@@ -30,129 +28,35 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
-from torchrl.data import Categorical, Composite, MultiCategorical, Unbounded
+from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from torchrl_gdq.envs.compat import BranchActionSpec, NestedResetMixin
 from torchrl_gdq.envs.geodesic import PROGRESS_MODES, GeodesicField
 from torchrl_gdq.envs.geometry import wrap_angle
-from torchrl_gdq.envs.lidar import Lidar, lidar_angles
-from torchrl_gdq.envs.maps import Map
+from torchrl_gdq.envs.lidar import (
+    FOV_DEG,
+    LIDAR_ENCODINGS,
+    MAX_RANGE,
+    N_RAYS,
+    Lidar,
+    decode_lidar,  # noqa: F401  (importable from here as before)
+    encode_lidar,
+    lidar_angles,
+)
+from torchrl_gdq.envs.maps import ROBOT_RADIUS, Map
+from torchrl_gdq.envs.render import render_env
+from torchrl_gdq.envs.sampling import PoseSampler
 
-__all__ = [
-    "LIDAR_ENCODINGS",
-    "BranchActionSpec",
-    "MultiRobotNavEnv",
-    "NestedResetMixin",
-    "decode_lidar",
-    "encode_lidar",
-]
+__all__ = ["MultiRobotNavEnv"]
 
-ROBOT_RADIUS = 0.105
 DT = 0.05
 ANGULAR_DEG = (-90.0, -45.0, 0.0, 45.0, 90.0)
 LINEAR = (0.0, 0.05, 0.1, 0.15, 0.2)
-N_RAYS = 33
-FOV_DEG = 240.0
-MIN_RANGE = 0.12
-MAX_RANGE = 3.5
 OBS_DIM = N_RAYS + 2
 STATE_PER_ROBOT = 3 + 2 + OBS_DIM
 COMPILE_MIN_ROBOTS = 2048  # compile_lidar=None compiles the lidar from this many robots (CPU)
 COLLISION_TOLERANCE = 1e-5  # contact within 10 µm counts as a collision (float32 safety)
-# name -> (clipped ranges -> observation, observation -> ranges); see encode_lidar
-_LIDAR_CODECS = {
-    "range": (lambda r: r.mul_(1.0 / MAX_RANGE), lambda v: v * MAX_RANGE),
-    "inverse": (lambda r: MIN_RANGE / r, lambda v: MIN_RANGE / v),
-    "log": (
-        lambda r: r.div_(MIN_RANGE).log_().div_(math.log(MAX_RANGE / MIN_RANGE)),
-        lambda v: MIN_RANGE * torch.exp(v * math.log(MAX_RANGE / MIN_RANGE)),
-    ),
-}
-LIDAR_ENCODINGS = tuple(_LIDAR_CODECS)
-
-
-def _lidar_codec(encoding: str):
-    if encoding not in _LIDAR_CODECS:
-        raise ValueError(f"lidar encoding {encoding!r} is not one of {LIDAR_ENCODINGS}")
-    return _LIDAR_CODECS[encoding]
-
-
-def encode_lidar(ranges: Tensor, encoding: str = "range") -> Tensor:
-    """The lidar part of an observation from ranges in metres (any shape), clipped to the sensor.
-
-    ``"range"``: ``r / 3.5`` in ``[0.034, 1]`` (``docs/navigation-env.md``'s contract);
-    ``"inverse"``: ``0.12 / r`` in ``[0.034, 1]``, 1 at the sensor's minimum range, so the
-    centimetres next to an obstacle span most of the input; ``"log"``:
-    ``log(r / 0.12) / log(3.5 / 0.12)`` in ``[0, 1]``.
-
-    Examples:
-        >>> r = torch.tensor([0.05, 0.24, 3.5, 9.0])
-        >>> encode_lidar(r, "inverse")
-        tensor([1.0000, 0.5000, 0.0343, 0.0343])
-    """
-    return _lidar_codec(encoding)[0](ranges.clamp(MIN_RANGE, MAX_RANGE))
-
-
-def decode_lidar(values: Tensor, encoding: str = "range") -> Tensor:
-    """The clipped ranges (m) that :func:`encode_lidar` turned into ``values``.
-
-    Examples:
-        >>> r = torch.tensor([0.12, 1.0, 3.5])
-        >>> torch.allclose(decode_lidar(encode_lidar(r, "log"), "log"), r)
-        True
-    """
-    return _lidar_codec(encoding)[1](values)
-
-
-class BranchActionSpec(MultiCategorical):
-    """``MultiCategorical`` whose ``rand()`` draws every entry in one call.
-
-    torchrl 0.15's ``MultiCategorical.rand`` calls ``torch.randint`` once per element of the
-    batch (16k calls per step for 1024 envs x 8 robots, 5x the cost of the env's step), which
-    also slows ``rand_step`` and a Collector's default random policy down.
-    """
-
-    def rand(self, shape: torch.Size | None = None) -> Tensor:
-        if self.mask is not None:
-            return super().rand(shape)
-        shape = torch.Size(()) if shape is None else torch.Size(shape)
-        n = self.nvec.to(device=self.device, dtype=torch.float32)
-        u = torch.rand((*shape, *self.shape), device=self.device)
-        return torch.minimum((u * n).floor_(), n - 1).to(self.dtype)
-
-
-class NestedResetMixin:
-    """Makes torchrl respawn single agents whose ``(group, "done")`` is set.
-
-    ``any_done`` writes ``(group, "_reset")`` next to the root ``"_reset"``, and
-    ``_reset_proc_data`` replaces the input with the reset output, which must hold the
-    env's full current state (all envs, all agents). Use it in front of ``EnvBase`` (or of
-    ``TransformedEnv`` when wrapping this env: a plain ``TransformedEnv`` applies torchrl's
-    root-prevails rule again).
-    """
-
-    _nested_reset_groups: tuple[str, ...] = ("agents",)
-
-    def any_done(self, tensordict: TensorDictBase) -> bool:
-        found = False
-        root = tensordict.get("done", None)
-        if root is not None and bool(root.any()):
-            tensordict.set("_reset", root.clone())
-            found = True
-        for group in self._nested_reset_groups:
-            done = tensordict.get((group, "done"), None)
-            if done is not None and bool(done.any()):
-                tensordict.set((group, "_reset"), done.clone())
-                found = True
-        return found
-
-    def _reset_proc_data(self, tensordict, tensordict_reset):
-        self._complete_done(self.full_done_spec, tensordict_reset)
-        if tensordict is None:
-            return tensordict_reset
-        for key in self.reset_keys:
-            tensordict.pop(key, None)
-        return tensordict.update(tensordict_reset)
 
 
 class MultiRobotNavEnv(NestedResetMixin, EnvBase):
@@ -278,15 +182,12 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         B, N = int(num_envs), int(n_robots)
         super().__init__(device=device, batch_size=torch.Size([B]))
         self.map = Map.coerce(map)
-        self.goal_margin = float(goal_margin)
-        self.goal_spacing = float(goal_spacing)
-        self.goal_distance = (float(lo), float(hi))
         self.map.validate(
             n_robots=N,
             robot_radius=ROBOT_RADIUS,
-            goal_clearance=ROBOT_RADIUS + self.goal_margin,
-            goal_spacing=self.goal_spacing,
-            goal_distance=self.goal_distance,
+            goal_clearance=ROBOT_RADIUS + float(goal_margin),
+            goal_spacing=float(goal_spacing),
+            goal_distance=(float(lo), float(hi)),
         )
         self.num_envs, self.n_robots = B, N
         self._bn = torch.Size([B, N])
@@ -306,10 +207,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         self.lidar_encoding = lidar_encoding
         self.history = None if history is None else int(history)
         self.flat_actions = bool(flat_actions)
-        self.respawn_gap = float(respawn_gap)
-        self.goal_candidates = int(goal_candidates)
         self.validate_actions = bool(validate_actions)
-        self.max_sampling_rounds = 64
 
         f32 = torch.float32
         self.scene = self.map.scene(device, f32)
@@ -331,19 +229,18 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         self._half_turn = half.to(device, f32)
         self._sinc = sinc.to(device, f32)
         self._lin_dt = (torch.tensor(LINEAR, dtype=torch.float64) * DT).to(device, f32)
-        self._slot_xy = torch.tensor(
-            [[s.x, s.y] for s in self.map.starts], dtype=f32, device=device
-        )
-        self._slot_heading = torch.tensor(
-            [
-                math.radians(s.heading) if s.heading is not None else math.nan
-                for s in self.map.starts
-            ],
-            dtype=f32,
-            device=device,
-        )
         self._eye = torch.eye(N, dtype=torch.bool, device=device)
         self._gen = torch.Generator(device=device)
+        self.sampler = PoseSampler(
+            self.map,
+            self.scene,
+            self._gen,
+            goal_distance=(lo, hi),
+            goal_spacing=goal_spacing,
+            goal_margin=goal_margin,
+            respawn_gap=respawn_gap,
+            candidates=goal_candidates,
+        )
         self._make_specs()
         self._alloc_state()
         if seed is None:
@@ -490,120 +387,6 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
             seed = int(torch.randint(0, 2**62, (1,)).item())
         self._gen.manual_seed(int(seed))
 
-    # ------------------------------------------------------------------------------ sampling
-    def _rand(self, *shape: int) -> Tensor:
-        return torch.rand(shape, generator=self._gen, device=self.device)
-
-    def _sample_goals(self, need: Tensor) -> None:
-        """New goals for the robots in ``need`` ``[B, N]``, in place, in vectorised rounds.
-
-        Each round draws ``goal_candidates`` positions per pending robot (uniform over the
-        annulus ``goal_distance`` around it), keeps those with obstacle clearance and at least
-        ``goal_spacing`` from the goals already fixed in its room, and takes the first one; of
-        two pending robots of one room whose picks are too close, the lower index keeps its pick.
-        """
-        pending = need.clone()
-        lo, hi = self.goal_distance
-        clear = ROBOT_RADIUS + self.goal_margin
-        spacing2 = self.goal_spacing**2
-        G = self.goal_candidates
-        for _ in range(self.max_sampling_rounds):
-            idx = pending.nonzero()
-            if idx.shape[0] == 0:
-                return
-            b, i = idx[:, 0], idx[:, 1]
-            P = b.shape[0]
-            u = self._rand(P, G, 2)
-            r = torch.sqrt(lo * lo + u[..., 0] * (hi * hi - lo * lo))
-            a = u[..., 1] * (2 * math.pi)
-            cand = self.pos[b, i].unsqueeze(1) + torch.stack(
-                (r * torch.cos(a), r * torch.sin(a)), -1
-            )
-            ok = self._admissible(cand, clear, self.goal[b], ~pending[b], spacing2)
-            has = ok.any(1)
-            first = ok.to(torch.uint8).argmax(1)
-            pick = cand[torch.arange(P, device=self.device), first]
-            self._commit(pending, b[has], i[has], pick[has], self.goal, spacing2)
-        self._sampling_failed(pending, "goal")
-
-    def _admissible(
-        self, cand: Tensor, clearance: float, others: Tensor, fixed: Tensor, min_d2: float
-    ) -> Tensor:
-        """``[P, G]``: candidates ``[P, G, 2]`` with ``clearance`` from every obstacle and at
-        least ``sqrt(min_d2)`` from the ``others`` ``[P, N, 2]`` marked ``fixed`` ``[P, N]``;
-        in slices of rows, so that a global reset of thousands of rooms stays small in memory."""
-        out = torch.empty(cand.shape[:2], dtype=torch.bool, device=cand.device)
-        rows = max(
-            1,
-            2**20 // max(1, cand.shape[1] * (self.scene.box_center.shape[0] + others.shape[1] + 1)),
-        )
-        for r0 in range(0, cand.shape[0], rows):
-            c = cand[r0 : r0 + rows]
-            ok = self.scene.clearance(c) >= clearance
-            d2 = (c.unsqueeze(2) - others[r0 : r0 + rows].unsqueeze(1)).square().sum(-1)  # [p,G,N]
-            d2 = d2.masked_fill(~fixed[r0 : r0 + rows].unsqueeze(1), math.inf)
-            out[r0 : r0 + rows] = ok & (d2.amin(-1) >= min_d2)
-        return out
-
-    def _commit(
-        self, pending: Tensor, b: Tensor, i: Tensor, pick: Tensor, target: Tensor, min_d2: float
-    ) -> None:
-        """Writes ``pick`` into ``target[b, i]`` unless it is within ``sqrt(min_d2)`` of the pick
-        of a lower-indexed robot of the same room this round; clears ``pending`` where written."""
-        if b.numel() == 0:
-            return
-        B, N = pending.shape
-        scratch = torch.full((B, N, 2), math.inf, device=self.device)
-        scratch[b, i] = pick
-        picked = torch.zeros(B, N, dtype=torch.bool, device=self.device)
-        picked[b, i] = True
-        rows = scratch[b]  # [P,N,2] picks of the same room
-        d2 = (rows - pick.unsqueeze(1)).square().sum(-1)  # [P,N]
-        lower = torch.arange(N, device=self.device).unsqueeze(0) < i.unsqueeze(1)
-        conflict = (picked[b] & lower & (d2 < min_d2)).any(1)
-        keep = ~conflict
-        target[b[keep], i[keep]] = pick[keep]
-        pending[b[keep], i[keep]] = False
-
-    def _free_poses(self, need: Tensor) -> None:
-        """Positions anywhere in the room for the robots in ``need``, clear of obstacles and
-        ``2 r + respawn_gap`` from the robots not in ``need`` and from each other; random
-        heading. Writes ``self.pos`` / ``self.theta``."""
-        pending = need.clone()
-        x0, y0, x1, y1 = self.map.bounds
-        m = ROBOT_RADIUS + self.goal_margin
-        gap2 = (2 * ROBOT_RADIUS + self.respawn_gap) ** 2
-        G = self.goal_candidates
-        for _ in range(self.max_sampling_rounds):
-            idx = pending.nonzero()
-            if idx.shape[0] == 0:
-                break
-            b, i = idx[:, 0], idx[:, 1]
-            P = b.shape[0]
-            u = self._rand(P, G, 2)
-            cand = torch.stack(
-                (x0 + m + u[..., 0] * (x1 - x0 - 2 * m), y0 + m + u[..., 1] * (y1 - y0 - 2 * m)), -1
-            )
-            ok = self._admissible(cand, m, self.pos[b], ~pending[b], gap2)
-            has = ok.any(1)
-            first = ok.to(torch.uint8).argmax(1)
-            pick = cand[torch.arange(P, device=self.device), first]
-            self._commit(pending, b[has], i[has], pick[has], self.pos, gap2)
-        else:
-            self._sampling_failed(pending, "free pose")
-        heading = (self._rand(*need.shape) * 2 - 1) * math.pi
-        self.theta = torch.where(need, heading, self.theta)
-
-    def _sampling_failed(self, pending: Tensor, what: str) -> None:
-        if bool(pending.any()):
-            b, i = (int(x) for x in pending.nonzero()[0])
-            x, y = self.pos[b, i].tolist()
-            raise RuntimeError(
-                f"could not sample a {what} for robot {i} of env {b} at ({x:.2f}, {y:.2f}) on map "
-                f"{self.map.name!r} after {self.max_sampling_rounds} rounds of {self.goal_candidates} "
-                "candidates: the map leaves too little free room"
-            )
-
     # ------------------------------------------------------------------------------ resets
     def _global_reset(self, envs: Tensor) -> None:
         """Start slots (distinct per robot, random order), new goals, zero counters for ``envs`` ``[B]``."""
@@ -612,11 +395,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         E = idx.shape[0]
         if E == 0:
             return
-        slots = self._rand(E, self._slot_xy.shape[0]).argsort(-1)[:, :N]  # distinct slots
-        pos = self._slot_xy[slots]
-        heading = self._slot_heading[slots]
-        rnd = (self._rand(E, N) * 2 - 1) * math.pi
-        heading = torch.where(torch.isnan(heading), rnd, heading)
+        pos, heading = self.sampler.starts(E, N)
         self.pos[idx] = pos
         self.theta[idx] = heading
         self.t[idx] = 0
@@ -627,7 +406,7 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         """Crashed robots back to their epoch's start pose, or to a free pose if another robot
         (not respawning, or respawning with a lower index) is within ``2 r + respawn_gap`` of it
         or an obstacle within ``r + goal_margin`` (the epoch began hugging a wall)."""
-        gap2 = (2 * ROBOT_RADIUS + self.respawn_gap) ** 2
+        gap2 = (2 * ROBOT_RADIUS + self.sampler.respawn_gap) ** 2
         target = self.epoch_start[..., :2]
         # compare with where every robot is (or will be): others keep their pose, respawning
         # robots go to their own epoch start
@@ -637,19 +416,19 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         blocking = ~robots.unsqueeze(1) | lower  # j keeps its pose, or respawns with a lower index
         blocked = robots & ((d2 < gap2) & blocking & ~self._eye).any(-1)
         # an epoch that began where the last one ended hugging a wall would crash again at once
-        blocked |= robots & (self.scene.clearance(target) < ROBOT_RADIUS + self.goal_margin)
+        blocked |= robots & (self.scene.clearance(target) < ROBOT_RADIUS + self.sampler.goal_margin)
         back = robots & ~blocked
         self.pos = torch.where(back.unsqueeze(-1), target, self.pos)
         self.theta = torch.where(back, self.epoch_start[..., 2], self.theta)
         if bool(blocked.any()):
-            self._free_poses(blocked)
+            self.theta = self.sampler.free_poses(self.pos, self.theta, blocked)
         self.pending_respawn = self.pending_respawn & ~robots
         self._start_epochs(robots)
 
     def _start_epochs(self, robots: Tensor) -> None:
         """New goal and zeroed epoch counters for ``robots`` ``[B, N]`` at their current pose
         (history restarts with the next observation)."""
-        self._sample_goals(robots)
+        self.sampler.goals(self.pos, self.goal, robots)
         self.epoch_start = torch.where(
             robots.unsqueeze(-1),
             torch.cat((self.pos, self.theta.unsqueeze(-1)), -1),
@@ -934,8 +713,6 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
     # ------------------------------------------------------------------------------ rendering
     def render(self, env_index: int = 0, **kwargs) -> Any:
         """An RGB ``uint8`` ``[H, W, 3]`` picture of room ``env_index`` (see :mod:`.render`)."""
-        from torchrl_gdq.envs.render import render_env
-
         return render_env(self, env_index=env_index, **kwargs)
 
     def __repr__(self) -> str:

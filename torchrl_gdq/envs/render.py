@@ -11,17 +11,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+from tensordict import TensorDictBase
+from torchrl.envs import EnvBase
 
+from torchrl_gdq.envs.lidar import N_RAYS, decode_lidar
 from torchrl_gdq.envs.maps import Map
-
-if TYPE_CHECKING:
-    from tensordict import TensorDictBase
-
-    from torchrl_gdq.envs.navigation import MultiRobotNavEnv
 
 __all__ = ["render_env", "render_frame", "save_gif", "save_png", "save_rollout"]
 
@@ -141,15 +138,15 @@ def render_frame(
 
 
 def render_env(
-    env: MultiRobotNavEnv,
+    env: EnvBase,
     env_index: int = 0,
     *,
     lidar: bool = True,
     size: int = 480,
     title: str | None = None,
 ) -> np.ndarray:
-    """Draws room ``env_index`` of a :class:`MultiRobotNavEnv` as it is now (lidar from its
-    last observation: ranges clipped to the sensor's range).
+    """Draws room ``env_index`` of a :class:`~torchrl_gdq.envs.MultiRobotNavEnv` as it is now
+    (lidar from its last observation: ranges clipped to the sensor's range).
 
     Example:
         >>> from torchrl_gdq.envs import MultiRobotNavEnv, save_png
@@ -161,8 +158,6 @@ def render_env(
         >>> save_png(frame, "room.png").name
         'room.png'
     """
-    from torchrl_gdq.envs.navigation import N_RAYS, decode_lidar
-
     i = int(env_index)
     if not 0 <= i < env.num_envs:
         raise IndexError(f"env_index {env_index} out of range for num_envs={env.num_envs}")
@@ -215,7 +210,7 @@ def save_gif(frames: Sequence[np.ndarray], path: str | Path, fps: float = 20.0) 
 
 
 def save_rollout(
-    env: MultiRobotNavEnv,
+    env: EnvBase,
     path: str | Path,
     steps: int = 200,
     policy: Callable[[TensorDictBase], TensorDictBase] | None = None,
@@ -227,8 +222,8 @@ def save_rollout(
     size: int = 360,
     reset: bool = True,
 ) -> Path:
-    """Runs ``policy`` (random actions if ``None``) for ``steps`` steps and writes room
-    ``env_index`` as an animated GIF (``.gif``) or its last frame as a PNG (``.png``).
+    """Runs ``policy`` (random actions if ``None``) for ``steps`` steps in a
+    :class:`~torchrl_gdq.envs.MultiRobotNavEnv` and writes room ``env_index`` as an animated GIF (``.gif``) or its last frame as a PNG (``.png``).
 
     Each frame shows the state right after a step (a crashed robot with a black rim, before
     it is respawned as a Collector would: ``maybe_reset``).
