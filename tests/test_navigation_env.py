@@ -61,12 +61,67 @@ def test_check_env_specs(map_name, n_robots):
 
 
 @pytest.mark.parametrize(
-    "kwargs", [{"flat_actions": True}, {"history": 4}, {"lidar_noise": 0.02, "n_robots": 3}]
+    "kwargs",
+    [
+        {"flat_actions": True},
+        {"history": 4},
+        {"lidar_noise": 0.02, "n_robots": 3},
+        {"progress": "euclidean", "lidar_encoding": "range", "horizon": 3000},
+    ],
 )
 def test_check_env_specs_variants(kwargs):
     kwargs = {"n_robots": 2, **kwargs}
     env = MultiRobotNavEnv(num_envs=2, seed=0, **kwargs)
     check_env_specs(env, seed=None)
+
+
+def test_default_env_is_the_env_the_training_config_builds(monkeypatch):
+    """``MultiRobotNavEnv()`` is the task ``load_config()`` trains on: the trainer's builder passes
+    the env's own defaults for everything but the batch size, the seed and the device, and the two
+    envs give the same specs, observations and rewards for the same seed and actions."""
+    import inspect
+
+    import torchrl_gdq.envs
+    from torchrl_gdq.train import builders, load_config
+
+    passed = {}
+
+    class Recorded(MultiRobotNavEnv):
+        def __init__(self, *args, **kwargs):
+            assert not args
+            passed.update(kwargs)
+            super().__init__(**kwargs)
+
+    cfg = load_config()
+    monkeypatch.setattr(torchrl_gdq.envs, "MultiRobotNavEnv", Recorded)
+    trained = builders.make_env(cfg)
+    assert isinstance(trained, Recorded)
+    batch = {"num_envs", "seed", "device"}
+    signature = inspect.signature(MultiRobotNavEnv.__init__).parameters
+    task = {k: v for k, v in passed.items() if k not in batch}
+    assert {"progress", "lidar_encoding", "horizon", "epoch_timeout", "map"} <= set(task)
+    assert task == {k: signature[k].default for k in task}
+    assert (trained.progress, trained.lidar_encoding, trained.horizon) == (
+        "geodesic",
+        "inverse",
+        2000,
+    )
+    default = MultiRobotNavEnv(num_envs=cfg.env.num_envs, seed=cfg.seed, device=cfg.device)
+    assert default.full_observation_spec == trained.full_observation_spec
+    assert default.full_action_spec == trained.full_action_spec
+    assert default.full_reward_spec == trained.full_reward_spec
+    assert default.full_done_spec == trained.full_done_spec
+    a, b = default.reset(), trained.reset()
+    assert torch.equal(a["agents", "observation"], b["agents", "observation"])
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        action = torch.randint(0, 5, (cfg.env.num_envs, cfg.env.n_robots, 2), generator=gen)
+        a.set(("agents", "action"), action)
+        b.set(("agents", "action"), action.clone())
+        out_a, a = default.step_and_maybe_reset(a)
+        out_b, b = trained.step_and_maybe_reset(b)
+        for key in (("agents", "observation"), ("agents", "reward"), ("agents", "terminated")):
+            assert torch.equal(out_a["next", *key], out_b["next", *key]), key
 
 
 def test_key_layout():
@@ -183,14 +238,14 @@ def test_no_unflagged_overlap_property(seed, map_name):
 
 
 def test_progress_reward_and_step_penalty():
-    env = MultiRobotNavEnv(num_envs=1, n_robots=2, seed=0)
+    env = MultiRobotNavEnv(num_envs=1, n_robots=2, seed=0, progress="euclidean")
     place(env, [[-2.0, -0.4], [2.0, 0.4]], [0.0, 0.0], [[-1.0, -0.4], [2.0, 1.4]])
     out = env.step(act(env, FWD, STILL))["next"]
     r = out["agents", "reward"][0, :, 0]
     assert r[0].item() == pytest.approx(15 * 0.01 - 0.005, abs=1e-5)
     assert r[1].item() == pytest.approx(-0.005, abs=1e-6)
     assert not out["agents", "terminated"].any()
-    env2 = MultiRobotNavEnv(num_envs=1, n_robots=2, seed=0, alpha=3.0)
+    env2 = MultiRobotNavEnv(num_envs=1, n_robots=2, seed=0, alpha=3.0, progress="euclidean")
     place(env2, [[-2.0, -0.4], [2.0, 0.4]], [math.pi, 0.0], [[-1.0, -0.4], [2.0, 1.4]])
     r = env2.step(act(env2, FWD, STILL))["next", "agents", "reward"][0, 0, 0]
     assert r.item() == pytest.approx(-3 * 0.01 - 0.005, abs=1e-5)  # driving away
@@ -201,7 +256,9 @@ def test_reward_sharing_mixes_in_the_room_mean():
     each is paid (1 - s) r_i + s mean_j r_j; the epoch return keeps its own reward."""
     own = torch.tensor([15 * 0.01 - 0.005, -0.005])
     for s in (0.0, 0.5, 1.0):
-        env = MultiRobotNavEnv(num_envs=1, n_robots=2, seed=0, reward_sharing=s)
+        env = MultiRobotNavEnv(
+            num_envs=1, n_robots=2, seed=0, reward_sharing=s, progress="euclidean"
+        )
         place(env, [[-2.0, -0.4], [2.0, 0.4]], [0.0, 0.0], [[-1.0, -0.4], [2.0, 1.4]])
         out = env.step(act(env, FWD, STILL))["next", "agents"]
         want = (1 - s) * own + s * own.mean()
@@ -230,6 +287,31 @@ def test_reward_sharing_config_key_reaches_train_and_eval_envs():
     assert builders.make_env(cfg, train=False).reward_sharing == 0.5
     with pytest.raises(ConfigError, match=r"env.reward_sharing=-0.1 .*a float in \[0, 1\]"):
         load_config(overrides=["env.reward_sharing=-0.1"])
+
+
+@pytest.mark.parametrize("progress", ["geodesic", "euclidean"])
+def test_evaluation_says_when_it_pays_another_reward_than_training(tmp_path, progress):
+    """The evaluation env pays straight-line progress; ``evaluate_checkpoint`` says so exactly when
+    the run trained with another progress reward."""
+    from torchrl_gdq.train import builders, evaluate_checkpoint, load_config
+    from torchrl_gdq.train.checkpoint import save_checkpoint
+    from torchrl_gdq.train.config import config_to_dict
+
+    cfg = load_config(
+        overrides=[f"env.progress={progress}", "env.n_robots=2", "model.num_cells=[8]"]
+    )
+    env = builders.make_env(cfg, train=False)
+    assert env.progress == "euclidean"
+    loss, _ = builders.make_loss(cfg, builders.make_qnet(cfg, env), env)
+    state = {"format": 1, "config": config_to_dict(cfg), "loss_module": loss.state_dict()}
+    save_checkpoint(tmp_path, "ckpt-0000000000", state)
+    result = evaluate_checkpoint(tmp_path, steps=5, num_envs=1)
+    if progress == "euclidean":
+        assert "reward_note" not in result
+    else:
+        assert result["reward_note"] == (
+            "reward: evaluated with euclidean progress (the paper's), trained with geodesic progress"
+        )
 
 
 def check_goal_rules(env, b=0):
@@ -543,20 +625,26 @@ def test_observation_history_shifts_and_restarts_at_epoch_start():
 
 
 def test_lidar_noise():
-    clean = MultiRobotNavEnv(num_envs=2, n_robots=3, seed=9)
-    noisy = MultiRobotNavEnv(num_envs=2, n_robots=3, seed=9, lidar_noise=0.05)
+    clean = MultiRobotNavEnv(num_envs=2, n_robots=3, seed=9, lidar_encoding="range")
+    noisy = MultiRobotNavEnv(
+        num_envs=2, n_robots=3, seed=9, lidar_noise=0.05, lidar_encoding="range"
+    )
     a, b = clean.reset(), noisy.reset()
     assert torch.equal(a["agents", "pose"], b["agents", "pose"])
     diff = (a["agents", "observation"][..., :33] - b["agents", "observation"][..., :33]) * 3.5
     assert 0.02 < diff.abs().mean().item() < 0.08
-    again = MultiRobotNavEnv(num_envs=2, n_robots=3, seed=9, lidar_noise=0.05).reset()
+    again = MultiRobotNavEnv(
+        num_envs=2, n_robots=3, seed=9, lidar_noise=0.05, lidar_encoding="range"
+    ).reset()
     assert torch.equal(again["agents", "observation"], b["agents", "observation"])
 
 
 @pytest.mark.parametrize("encoding", ["inverse", "log"])
 def test_lidar_encodings_carry_the_same_ranges(encoding):
     """Every encoding is a function of the same clipped ranges, and ``decode_lidar`` inverts it."""
-    plain = MultiRobotNavEnv(num_envs=2, n_robots=3, seed=4).reset()["agents", "observation"]
+    plain = MultiRobotNavEnv(num_envs=2, n_robots=3, seed=4, lidar_encoding="range").reset()[
+        "agents", "observation"
+    ]
     env = MultiRobotNavEnv(num_envs=2, n_robots=3, seed=4, lidar_encoding=encoding)
     obs = env.reset()["agents", "observation"]
     ranges = plain[..., :33] * 3.5

@@ -71,6 +71,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         args.checkpoint, map=args.map, steps=args.steps, num_envs=args.num_envs, seed=args.seed
     )
     print(format_table({args.map: result}, ["success", "reward", "steps", "collision"]))
+    if "reward_note" in result:
+        print(result["reward_note"])
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
     return 0

@@ -62,6 +62,12 @@ COLLISION_TOLERANCE = 1e-5  # contact within 10 µm counts as a collision (float
 class MultiRobotNavEnv(NestedResetMixin, EnvBase):
     """Batched multi-robot lidar navigation (Turtlebot3-like robots in a walled room).
 
+    The defaults are the task that ``torchrl-gdq train`` trains on (the training config's
+    ``env`` section), because that is the task the package's navigation results were measured
+    on: progress paid along the shortest path around obstacles, the inverse-range lidar
+    encoding and a horizon of 2000 steps. ``progress="euclidean"`` pays the paper's
+    straight-line progress reward.
+
     Example:
         >>> env = MultiRobotNavEnv(num_envs=2, n_robots=4, map="train", seed=0)
         >>> td = env.rollout(5)
@@ -78,11 +84,11 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         device: where everything runs.
         seed: seed of the env's own ``torch.Generator`` (``None``: drawn from torch's global RNG).
         alpha: weight of the progress reward ``alpha * (d_prev - d)``.
-        progress: how that ``d`` to the goal is measured: ``"euclidean"`` (the paper's
-            straight line, the default) or ``"geodesic"`` (the shortest path the robot's body
-            can drive around the map's static obstacles, :class:`~.geodesic.GeodesicField`;
-            a detour around an obstacle is then paid as progress). Success and the
-            observation's goal distance stay Euclidean either way.
+        progress: how that ``d`` to the goal is measured: ``"geodesic"`` (the default: the
+            shortest path the robot's body can drive around the map's static obstacles,
+            :class:`~.geodesic.GeodesicField`; a detour around an obstacle is then paid as
+            progress; the field is built once per map and cached) or ``"euclidean"`` (the paper's
+            straight line). Success and the observation's goal distance stay Euclidean either way.
         step_penalty: subtracted from the progress reward every step.
         reward_sharing: ``s`` in ``[0, 1]``: each robot is paid ``(1 - s) r_i + s mean_j r_j``,
             its own reward mixed with the room's mean reward of the step (0: its own, the
@@ -94,9 +100,9 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
             never); the Collector then resets the env globally.
         lidar_noise: standard deviation (m) of Gaussian noise added to the ranges before clipping.
         lidar_encoding: how the observation's 33 lidar entries encode the clipped ranges
-            (:func:`encode_lidar`): ``"range"`` (``r / 3.5``, the default), ``"inverse"``
-            (``0.12 / r``, the training config's default ``env.lidar_encoding``; a policy
-            trained on one encoding must be run on the same) or ``"log"``.
+            (:func:`~torchrl_gdq.envs.lidar.encode_lidar`): ``"inverse"`` (``0.12 / r``, the
+            default), ``"range"`` (``r / 3.5``) or ``"log"``; a policy trained on one encoding
+            must be run on the same.
         history: if set, also output ``(group, "observation_history")`` ``[B, N, W, 35]`` with the
             robot's last ``W`` observations (oldest first), restarted at each epoch start.
         flat_actions: take ``(group, "action")`` as one branch of 25 joint choices, the flat
@@ -133,14 +139,14 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
         device: torch.device | str = "cpu",
         seed: int | None = None,
         alpha: float = 15.0,
-        progress: str = "euclidean",
+        progress: str = "geodesic",
         step_penalty: float = 0.005,
         reward_sharing: float = 0.0,
         goal_tolerance: float = 0.10,
         epoch_timeout: int = 500,
-        horizon: int | None = 3000,
+        horizon: int | None = 2000,
         lidar_noise: float = 0.0,
-        lidar_encoding: str = "range",
+        lidar_encoding: str = "inverse",
         history: int | None = None,
         flat_actions: bool = False,
         group: str = "agents",

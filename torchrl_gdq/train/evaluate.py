@@ -8,9 +8,10 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
+from torchrl_gdq.train.config import TrainConfig
 from torchrl_gdq.train.metrics import CoopNavTrainingMetrics, NavigationMetrics
 
-__all__ = ["evaluate", "evaluate_checkpoint", "load_policy"]
+__all__ = ["evaluate", "evaluate_checkpoint", "load_policy", "reward_note"]
 
 
 @torch.no_grad()
@@ -120,7 +121,7 @@ def evaluate_checkpoint(
     num_envs: int = 8,
     seed: int = 12345,
     device: str | None = None,
-) -> dict[str, float]:
+) -> dict[str, float | str]:
     """Greedy evaluation of a saved run on ``map`` (the unseen ``test`` map by default).
 
     What ``torchrl-gdq eval RUN --map test`` runs; the env is the run's own (robots, epoch
@@ -135,7 +136,8 @@ def evaluate_checkpoint(
         device: where to run (``None``: the run's ``device``).
 
     Returns:
-        the metrics of :func:`evaluate`.
+        the metrics of :func:`evaluate`, and ``reward_note`` (:func:`reward_note`) where the
+        evaluation env pays another reward than the run trained with.
 
     Examples:
         See :func:`load_policy` for a checkpoint made by hand; on a trained run::
@@ -147,6 +149,25 @@ def evaluate_checkpoint(
     cfg, policy = load_policy(checkpoint, device)
     env = builders.make_env(cfg, train=False, map=map, num_envs=num_envs, seed=seed)
     try:
-        return evaluate(env, policy, steps, cfg.env.name)
+        result = evaluate(env, policy, steps, cfg.env.name)
     finally:
         env.close()
+    note = reward_note(cfg, env)
+    return result if note is None else {**result, "reward_note": note}
+
+
+def reward_note(cfg: TrainConfig, env: EnvBase) -> str | None:
+    """What differs between the reward the evaluation ``env`` pays and the one the run of
+    ``cfg`` trained with (``None`` where they are the same).
+
+    Examples:
+        >>> from torchrl_gdq.train import builders, load_config
+        >>> cfg = load_config(overrides=["env.n_robots=2", "eval.num_envs=1"])
+        >>> print(reward_note(cfg, builders.make_env(cfg, train=False)))
+        reward: evaluated with euclidean progress (the paper's), trained with geodesic progress
+    """
+    if cfg.env.name != "navigation" or env.progress == cfg.env.progress:
+        return None
+    progress = env.progress
+    paper = " (the paper's)" if progress == "euclidean" else ""
+    return f"reward: evaluated with {progress} progress{paper}, trained with {cfg.env.progress} progress"
