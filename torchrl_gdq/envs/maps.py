@@ -5,6 +5,9 @@ one from a dict or a JSON / YAML file, ``Map.get("train")`` returns a built-in l
 :meth:`Map.validate` refuses a map that a navigation env cannot use, with a message naming the
 offending element (``"boxes[2]"``, ``"starts[5]"``, ...).
 
+The module is one concept, the map as a value: its elements, its reading and writing, its
+checks and the built-in layouts; its static geometry for ray casts is :mod:`.geometry`.
+
 Dict / file format (lengths in metres, angles in degrees)::
 
     name: my_room

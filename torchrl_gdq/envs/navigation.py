@@ -3,8 +3,8 @@
 ``MultiRobotNavEnv`` simulates ``num_envs`` rooms at once, each with ``n_robots`` circular robots
 that drive with unicycle kinematics, see with a 33-ray lidar and chase their own goals.
 Everything of one step (kinematics, collisions, lidar, rewards, epoch bookkeeping, goal
-sampling) is batched over envs and robots; see ``docs/navigation-env.md`` for the full contract
-and ``docs/keys.md`` for the key layout.
+sampling) is batched over envs and robots; the docs page "Multi-robot lidar navigation" gives
+the full contract and ``docs/keys.md`` the key layout.
 
 Epochs are per robot. A robot's epoch ends on success (it keeps its pose and gets a new goal
 in the same step), on a collision (terminal for that robot: ``(group, "terminated")``; the
@@ -13,6 +13,7 @@ start pose of that epoch, or at a free pose when another robot is too close to i
 per-epoch timeout (not terminal: it keeps its pose and gets a new goal). The env itself only
 ends at its horizon (root ``truncated``).
 
+The module is the env class alone (specs, state, step, resets, output); its parts live beside it.
 Starts, goals and free poses are drawn by :class:`~torchrl_gdq.envs.sampling.PoseSampler`, the
 lidar and its observation codec live in :mod:`torchrl_gdq.envs.lidar`, and the per-robot
 respawns go through torchrl with :class:`~torchrl_gdq.envs.compat.NestedResetMixin`.
