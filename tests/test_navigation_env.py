@@ -740,3 +740,29 @@ def test_action_spec_rand_is_vectorised_and_in_spec():
     assert counts.numel() == 5 and (counts > 0.15 * a.numel() / 5).all()
     assert spec.rand((3,)).shape == (3, 64, 8, 2)
     assert type(spec.clone()) is type(spec)
+
+
+# ------------------------------------------------------------------------------ pose sampling
+
+
+def test_pose_sampler_draws_admissible_free_poses_and_names_a_failed_draw():
+    from torchrl_gdq.envs.sampling import PoseSampler
+
+    m = Map.get("train")
+    sampler = PoseSampler(m, m.scene(), torch.Generator().manual_seed(0), respawn_gap=0.15)
+    pos, theta = sampler.starts(3, 4)
+    need = torch.tensor([[True, False, True, False]] * 3)
+    kept = pos[~need].clone()
+    theta = sampler.free_poses(pos, theta, need)
+    assert torch.equal(pos[~need], kept)  # the others keep their pose
+    assert (m.scene().clearance(pos[need]) >= R + 0.05 - 1e-6).all()
+    gap = torch.cdist(pos, pos) + torch.eye(4) * 10
+    assert (gap >= 2 * R + 0.15 - 1e-6).all()
+    assert (theta.abs() <= math.pi).all()
+    far = PoseSampler(m, m.scene(), torch.Generator(), goal_distance=(20.0, 21.0), max_rounds=2)
+    with pytest.raises(
+        RuntimeError,
+        match=r"could not sample a goal for robot 0 of env 0 at .* "
+        r"on map 'train' after 2 rounds of 64 candidates",
+    ):
+        far.goals(pos, torch.zeros_like(pos), torch.ones(3, 4, dtype=torch.bool))

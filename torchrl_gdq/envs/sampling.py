@@ -9,6 +9,7 @@ first; of two pending robots of one room whose picks are too close, the lower in
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 from torch import Tensor
@@ -93,56 +94,62 @@ class PoseSampler:
         """Writes new goals into ``goal`` ``[B, N, 2]`` for the robots in ``need`` ``[B, N]``
         (robots at ``pos`` ``[B, N, 2]``): uniform over the annulus ``goal_distance`` around the
         robot, with obstacle clearance and ``goal_spacing`` from the room's other goals."""
-        pending = need.clone()
         lo, hi = self.goal_distance
-        clear = ROBOT_RADIUS + self.goal_margin
-        spacing2 = self.goal_spacing**2
-        G = self.candidates
-        for _ in range(self.max_rounds):
-            idx = pending.nonzero()
-            if idx.shape[0] == 0:
-                return
-            b, i = idx[:, 0], idx[:, 1]
-            P = b.shape[0]
-            u = self.rand(P, G, 2)
+
+        def around(b: Tensor, i: Tensor) -> Tensor:
+            u = self.rand(b.shape[0], self.candidates, 2)
             r = torch.sqrt(lo * lo + u[..., 0] * (hi * hi - lo * lo))
             a = u[..., 1] * (2 * math.pi)
-            cand = pos[b, i].unsqueeze(1) + torch.stack((r * torch.cos(a), r * torch.sin(a)), -1)
-            ok = self._admissible(cand, clear, goal[b], ~pending[b], spacing2)
-            has = ok.any(1)
-            first = ok.to(torch.uint8).argmax(1)
-            pick = cand[torch.arange(P, device=self.device), first]
-            self._commit(pending, b[has], i[has], pick[has], goal, spacing2)
-        self._failed(pending, pos, "goal")
+            return pos[b, i].unsqueeze(1) + torch.stack((r * torch.cos(a), r * torch.sin(a)), -1)
+
+        clear = ROBOT_RADIUS + self.goal_margin
+        self._draw(need.clone(), around, clear, goal, self.goal_spacing**2, pos, "goal")
 
     def free_poses(self, pos: Tensor, theta: Tensor, need: Tensor) -> Tensor:
         """Writes positions anywhere in the room into ``pos`` ``[B, N, 2]`` for the robots in
         ``need`` ``[B, N]``, clear of obstacles and ``2 r + respawn_gap`` from the robots not in
         ``need`` and from each other; returns ``theta`` ``[B, N]`` with random headings there."""
-        pending = need.clone()
         x0, y0, x1, y1 = self.map.bounds
         m = ROBOT_RADIUS + self.goal_margin
+
+        def anywhere(b: Tensor, i: Tensor) -> Tensor:
+            u = self.rand(b.shape[0], self.candidates, 2)
+            return torch.stack(
+                (x0 + m + u[..., 0] * (x1 - x0 - 2 * m), y0 + m + u[..., 1] * (y1 - y0 - 2 * m)), -1
+            )
+
         gap2 = (2 * ROBOT_RADIUS + self.respawn_gap) ** 2
-        G = self.candidates
+        self._draw(need.clone(), anywhere, m, pos, gap2, pos, "free pose")
+        heading = (self.rand(*need.shape) * 2 - 1) * math.pi
+        return torch.where(need, heading, theta)
+
+    def _draw(
+        self,
+        pending: Tensor,
+        candidates: Callable[[Tensor, Tensor], Tensor],
+        clearance: float,
+        target: Tensor,
+        min_d2: float,
+        pos: Tensor,
+        what: str,
+    ) -> None:
+        """Rounds of draws for the robots still ``pending`` ``[B, N]``: ``candidates(b, i)``
+        gives ``[P, G, 2]`` positions for the robots ``(b[p], i[p])``; the first admissible one
+        (``clearance`` from the obstacles, ``sqrt(min_d2)`` from the rows of ``target``
+        ``[B, N, 2]`` already fixed) is written into ``target``. Raises once the rounds run out
+        (the robots at ``pos`` ``[B, N, 2]`` named)."""
         for _ in range(self.max_rounds):
             idx = pending.nonzero()
             if idx.shape[0] == 0:
-                break
+                return
             b, i = idx[:, 0], idx[:, 1]
-            P = b.shape[0]
-            u = self.rand(P, G, 2)
-            cand = torch.stack(
-                (x0 + m + u[..., 0] * (x1 - x0 - 2 * m), y0 + m + u[..., 1] * (y1 - y0 - 2 * m)), -1
-            )
-            ok = self._admissible(cand, m, pos[b], ~pending[b], gap2)
+            cand = candidates(b, i)
+            ok = self._admissible(cand, clearance, target[b], ~pending[b], min_d2)
             has = ok.any(1)
             first = ok.to(torch.uint8).argmax(1)
-            pick = cand[torch.arange(P, device=self.device), first]
-            self._commit(pending, b[has], i[has], pick[has], pos, gap2)
-        else:
-            self._failed(pending, pos, "free pose")
-        heading = (self.rand(*need.shape) * 2 - 1) * math.pi
-        return torch.where(need, heading, theta)
+            pick = cand[torch.arange(b.shape[0], device=self.device), first]
+            self._commit(pending, b[has], i[has], pick[has], target, min_d2)
+        self._failed(pending, pos, what)
 
     def _admissible(
         self, cand: Tensor, clearance: float, others: Tensor, fixed: Tensor, min_d2: float
