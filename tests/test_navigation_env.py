@@ -290,10 +290,13 @@ def test_reward_sharing_config_key_reaches_train_and_eval_envs():
 
 
 @pytest.mark.parametrize("progress", ["geodesic", "euclidean"])
-def test_evaluation_says_when_it_pays_another_reward_than_training(tmp_path, progress):
-    """The evaluation env pays straight-line progress; ``evaluate_checkpoint`` says so exactly when
-    the run trained with another progress reward."""
-    from torchrl_gdq.train import builders, evaluate_checkpoint, load_config
+def test_evaluation_says_when_it_pays_another_reward_than_training(tmp_path, capsys, progress):
+    """The evaluation env pays straight-line progress; ``torchrl-gdq eval`` says so exactly when
+    the run trained with another progress reward, and its JSON stays numbers."""
+    import json
+
+    from torchrl_gdq.cli import main
+    from torchrl_gdq.train import builders, load_config
     from torchrl_gdq.train.checkpoint import save_checkpoint
     from torchrl_gdq.train.config import config_to_dict
 
@@ -305,13 +308,11 @@ def test_evaluation_says_when_it_pays_another_reward_than_training(tmp_path, pro
     loss, _ = builders.make_loss(cfg, builders.make_qnet(cfg, env), env)
     state = {"format": 1, "config": config_to_dict(cfg), "loss_module": loss.state_dict()}
     save_checkpoint(tmp_path, "ckpt-0000000000", state)
-    result = evaluate_checkpoint(tmp_path, steps=5, num_envs=1)
-    if progress == "euclidean":
-        assert "reward_note" not in result
-    else:
-        assert result["reward_note"] == (
-            "reward: evaluated with euclidean progress (the paper's), trained with geodesic progress"
-        )
+    out = tmp_path / "eval.json"
+    assert main(["eval", str(tmp_path), "--steps", "5", "--num-envs", "1", "--json", str(out)]) == 0
+    note = "reward: evaluated with euclidean progress (the paper's), trained with geodesic progress"
+    assert (note in capsys.readouterr().out) == (progress == "geodesic")
+    assert all(isinstance(v, (int, float)) for v in json.loads(out.read_text()).values())
 
 
 def check_goal_rules(env, b=0):

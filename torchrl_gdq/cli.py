@@ -66,13 +66,14 @@ def _cmd_resume(args: argparse.Namespace) -> int:
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     from torchrl_gdq.train import evaluate_checkpoint
+    from torchrl_gdq.train.evaluate import load_policy, reward_note
 
     result = evaluate_checkpoint(
         args.checkpoint, map=args.map, steps=args.steps, num_envs=args.num_envs, seed=args.seed
     )
     print(format_table({args.map: result}, ["success", "reward", "steps", "collision"]))
-    if "reward_note" in result:
-        print(result["reward_note"])
+    if note := reward_note(load_policy(args.checkpoint)[0]):
+        print(note)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
     return 0

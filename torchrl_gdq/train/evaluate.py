@@ -121,7 +121,7 @@ def evaluate_checkpoint(
     num_envs: int = 8,
     seed: int = 12345,
     device: str | None = None,
-) -> dict[str, float | str]:
+) -> dict[str, float]:
     """Greedy evaluation of a saved run on ``map`` (the unseen ``test`` map by default).
 
     What ``torchrl-gdq eval RUN --map test`` runs; the env is the run's own (robots, epoch
@@ -136,8 +136,8 @@ def evaluate_checkpoint(
         device: where to run (``None``: the run's ``device``).
 
     Returns:
-        the metrics of :func:`evaluate`, and ``reward_note`` (:func:`reward_note`) where the
-        evaluation env pays another reward than the run trained with.
+        the metrics of :func:`evaluate` (:func:`reward_note` says where the evaluation env pays
+        another reward than the run trained with).
 
     Examples:
         See :func:`load_policy` for a checkpoint made by hand; on a trained run::
@@ -149,25 +149,28 @@ def evaluate_checkpoint(
     cfg, policy = load_policy(checkpoint, device)
     env = builders.make_env(cfg, train=False, map=map, num_envs=num_envs, seed=seed)
     try:
-        result = evaluate(env, policy, steps, cfg.env.name)
+        return evaluate(env, policy, steps, cfg.env.name)
     finally:
         env.close()
-    note = reward_note(cfg, env)
-    return result if note is None else {**result, "reward_note": note}
 
 
-def reward_note(cfg: TrainConfig, env: EnvBase) -> str | None:
-    """What differs between the reward the evaluation ``env`` pays and the one the run of
-    ``cfg`` trained with (``None`` where they are the same).
+def reward_note(cfg: TrainConfig) -> str | None:
+    """What differs between the reward the evaluation env (``make_env(cfg, train=False)``)
+    pays and the one the run of ``cfg`` trained with (``None`` where they are the same).
 
     Examples:
-        >>> from torchrl_gdq.train import builders, load_config
-        >>> cfg = load_config(overrides=["env.n_robots=2", "eval.num_envs=1"])
-        >>> print(reward_note(cfg, builders.make_env(cfg, train=False)))
+        >>> from torchrl_gdq.train import load_config
+        >>> print(reward_note(load_config(overrides=["env.n_robots=2"])))
         reward: evaluated with euclidean progress (the paper's), trained with geodesic progress
+        >>> reward_note(load_config(overrides=["env.progress=euclidean"])) is None
+        True
     """
-    if cfg.env.name != "navigation" or env.progress == cfg.env.progress:
+    from torchrl_gdq.train import builders
+
+    if cfg.env.name != "navigation":
         return None
-    progress = env.progress
+    progress = builders.make_env(cfg, train=False, num_envs=1).progress
+    if progress == cfg.env.progress:
+        return None
     paper = " (the paper's)" if progress == "euclidean" else ""
     return f"reward: evaluated with {progress} progress{paper}, trained with {cfg.env.progress} progress"
