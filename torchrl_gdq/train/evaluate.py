@@ -8,9 +8,10 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
+from torchrl_gdq.train.config import TrainConfig
 from torchrl_gdq.train.metrics import CoopNavTrainingMetrics, NavigationMetrics
 
-__all__ = ["evaluate", "evaluate_checkpoint", "load_policy"]
+__all__ = ["evaluate", "evaluate_checkpoint", "load_policy", "reward_note"]
 
 
 @torch.no_grad()
@@ -135,7 +136,8 @@ def evaluate_checkpoint(
         device: where to run (``None``: the run's ``device``).
 
     Returns:
-        the metrics of :func:`evaluate`.
+        the metrics of :func:`evaluate` (:func:`reward_note` says where the evaluation env pays
+        another reward than the run trained with).
 
     Examples:
         See :func:`load_policy` for a checkpoint made by hand; on a trained run::
@@ -150,3 +152,25 @@ def evaluate_checkpoint(
         return evaluate(env, policy, steps, cfg.env.name)
     finally:
         env.close()
+
+
+def reward_note(cfg: TrainConfig) -> str | None:
+    """What differs between the reward the evaluation env (``make_env(cfg, train=False)``)
+    pays and the one the run of ``cfg`` trained with (``None`` where they are the same).
+
+    Examples:
+        >>> from torchrl_gdq.train import load_config
+        >>> print(reward_note(load_config(overrides=["env.n_robots=2"])))
+        reward: evaluated with euclidean progress (the paper's), trained with geodesic progress
+        >>> reward_note(load_config(overrides=["env.progress=euclidean"])) is None
+        True
+    """
+    from torchrl_gdq.train import builders
+
+    if cfg.env.name != "navigation":
+        return None
+    progress = builders.make_env(cfg, train=False, num_envs=1).progress
+    if progress == cfg.env.progress:
+        return None
+    paper = " (the paper's)" if progress == "euclidean" else ""
+    return f"reward: evaluated with {progress} progress{paper}, trained with {cfg.env.progress} progress"
