@@ -68,7 +68,16 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from torchrl_gdq.train import evaluate_checkpoint
 
     result = evaluate_checkpoint(
-        args.checkpoint, map=args.map, steps=args.steps, num_envs=args.num_envs, seed=args.seed
+        args.checkpoint,
+        map=args.map,
+        steps=args.steps,
+        num_envs=args.num_envs,
+        seed=args.seed,
+        lidar_noise=args.lidar_noise,
+        ray_dropout=args.ray_dropout,
+        ray_dropout_value=args.ray_dropout_value,
+        control_delay=args.control_delay,
+        velocity_noise=args.velocity_noise,
     )
     print(format_table({args.map: result}, ["success", "reward", "steps", "collision"]))
     if args.json:
@@ -181,6 +190,13 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--num-envs", type=int, default=8)
     e.add_argument("--seed", type=int, default=12345)
     e.add_argument("--json", help="also write the result to this JSON file")
+    e.add_argument("--lidar-noise", type=float, default=0.0, help="range noise std (m)")
+    e.add_argument("--ray-dropout", type=float, default=0.0, help="P(a ray loses its return)")
+    e.add_argument("--ray-dropout-value", choices=["max", "zero"], default="max")
+    e.add_argument("--control-delay", type=int, default=0, help="actions this many steps late")
+    e.add_argument(
+        "--velocity-noise", type=float, default=0.0, help="P(a velocity is one table step off)"
+    )
     e.set_defaults(func=_cmd_eval)
     b = sub.add_parser("bench", help="run a sweep file (algorithms x N x seeds x maps)")
     b.add_argument("sweep", help="sweep YAML file, e.g. benchmarks/protocols/paper_quick.yaml")

@@ -65,6 +65,12 @@ class EnvConfig:
     progress: Literal["euclidean", "geodesic"] = "geodesic"
     # navigation: each robot paid (1 - s) * its own reward + s * the room's mean (0: the paper)
     reward_sharing: float = 0.0
+    # navigation, domain randomisation of the training env (torchrl_gdq.envs.perturb; the lidar
+    # noise above is the env's own): rays that lose their return, read as max range or zero
+    ray_dropout: float = 0.0
+    ray_dropout_value: Literal["max", "zero"] = "max"
+    control_delay: int = 0  # actions executed this many control steps late
+    velocity_noise: float = 0.0  # probability that a branch's velocity is one table step off
     backend: Literal["vmas", "pettingzoo"] = "vmas"  # coop_nav only
     max_steps: int = 25  # coop_nav episode length
 
@@ -296,6 +302,9 @@ _RANGES: dict[str, tuple[typing.Callable[[Any], bool], str]] = {
     "env.history": (lambda v: v >= 0, "an integer >= 0"),
     "env.lidar_noise": (lambda v: v >= 0, "a float >= 0"),
     "env.reward_sharing": (lambda v: 0.0 <= v <= 1.0, "a float in [0, 1]"),
+    "env.ray_dropout": (lambda v: 0.0 <= v <= 1.0, "a float in [0, 1]"),
+    "env.control_delay": (lambda v: 0 <= v <= 10, "an integer in [0, 10]"),
+    "env.velocity_noise": (lambda v: 0.0 <= v <= 1.0, "a float in [0, 1]"),
     "env.max_steps": (lambda v: v >= 1, "an integer >= 1"),
     "model.num_cells": (lambda v: len(v) >= 1 and all(c >= 1 for c in v), "positive layer widths"),
     "model.stream_cells": (lambda v: v >= 0, "an integer >= 0"),

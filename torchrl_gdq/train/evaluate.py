@@ -120,6 +120,7 @@ def evaluate_checkpoint(
     num_envs: int = 8,
     seed: int = 12345,
     device: str | None = None,
+    **perturbations,
 ) -> dict[str, float]:
     """Greedy evaluation of a saved run on ``map`` (the unseen ``test`` map by default).
 
@@ -133,6 +134,9 @@ def evaluate_checkpoint(
         num_envs: rooms evaluated side by side.
         seed: the evaluation env's seed.
         device: where to run (``None``: the run's ``device``).
+        **perturbations: sim-to-real perturbations of the navigation env, the keywords of
+            :func:`torchrl_gdq.envs.perturb.perturb` (``lidar_noise``, ``ray_dropout``,
+            ``ray_dropout_value``, ``control_delay``, ``velocity_noise``), seeded by ``seed``.
 
     Returns:
         the metrics of :func:`evaluate`.
@@ -141,11 +145,15 @@ def evaluate_checkpoint(
         See :func:`load_policy` for a checkpoint made by hand; on a trained run::
 
             evaluate_checkpoint("runs/gdq-n4-120000", map="test", steps=2000)
+            evaluate_checkpoint("runs/gdq-n4-120000", ray_dropout=0.1, control_delay=1)
     """
+    from torchrl_gdq.envs.perturb import perturb
     from torchrl_gdq.train import builders
 
     cfg, policy = load_policy(checkpoint, device)
     env = builders.make_env(cfg, train=False, map=map, num_envs=num_envs, seed=seed)
+    if any(perturbations.values()):
+        env = perturb(env, seed=seed, **perturbations)
     try:
         return evaluate(env, policy, steps, cfg.env.name)
     finally:

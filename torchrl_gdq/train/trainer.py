@@ -31,6 +31,24 @@ __all__ = ["Trainer", "NonFiniteLossError"]
 CHECKPOINT_FORMAT = 1
 
 
+def _training_env(cfg: TrainConfig):
+    """The training env with the domain randomisation of ``cfg.env`` (``envs.perturb``)."""
+    env = builders.make_env(cfg, train=True)
+    if cfg.env.name != "navigation":
+        return env
+    from torchrl_gdq.envs.perturb import perturb
+
+    e = cfg.env
+    return perturb(
+        env,
+        ray_dropout=e.ray_dropout,
+        ray_dropout_value=e.ray_dropout_value,
+        control_delay=e.control_delay,
+        velocity_noise=e.velocity_noise,
+        seed=cfg.seed + 2,
+    )
+
+
 class NonFiniteLossError(FloatingPointError):
     """A loss became NaN or inf; a checkpoint from before that update was written.
 
@@ -76,7 +94,7 @@ class Trainer:
         _seed_everything(cfg.seed)
         self.device = torch.device(cfg.device)
 
-        self.env = builders.make_env(cfg, train=True)
+        self.env = _training_env(cfg)
         self.qnet = builders.make_qnet(cfg, self.env)
         self.explorer = builders.make_explorer(cfg, self.env)
         self.policy = builders.make_policy(self.qnet, self.explorer)
@@ -99,7 +117,7 @@ class Trainer:
         )
         self.asynchronous = cfg.collector_processes > 0
         self.collector = Collector(
-            functools.partial(builders.make_env, cfg, True) if self.asynchronous else self.env,
+            functools.partial(_training_env, cfg) if self.asynchronous else self.env,
             self.policy,
             frames_per_batch=cfg.frames_per_batch,
             total_frames=-1,
