@@ -1,4 +1,4 @@
-"""``torchrl-gdq train | eval | resume | bench | report``: the command line of torchrl_gdq.
+"""``torchrl-gdq train | eval | resume | export | bench | report``: the command line of torchrl_gdq.
 
 Examples::
 
@@ -6,6 +6,7 @@ Examples::
     torchrl-gdq train --config my.yaml optim.lr=3e-4
     torchrl-gdq eval runs/gdq-n4-s0/latest --map test --steps 2000
     torchrl-gdq resume runs/gdq-n4-s0
+    torchrl-gdq export runs/gdq-n4-s0 --format onnx --robot 0
     torchrl-gdq bench benchmarks/protocols/paper_quick.yaml --workers 2 --report
     torchrl-gdq report runs/bench/paper_quick --reps 2000
 """
@@ -82,6 +83,18 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     print(format_table({args.map: result}, ["success", "reward", "steps", "collision"]))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from torchrl_gdq.deploy import ExportError, export_policy
+
+    try:
+        path = export_policy(args.run_dir, args.format, out=args.out, robot=args.robot)
+    except ExportError as err:
+        print(f"torchrl-gdq: error: {err}", file=sys.stderr)
+        return 2
+    print(f"exported {args.format}: {path} (actions checked against the torch policy)")
     return 0
 
 
@@ -198,6 +211,12 @@ def _parser() -> argparse.ArgumentParser:
         "--velocity-noise", type=float, default=0.0, help="P(a velocity is one table step off)"
     )
     e.set_defaults(func=_cmd_eval)
+    x = sub.add_parser("export", help="write a run's greedy policy as ONNX or TorchScript")
+    x.add_argument("run_dir", help="a run folder (its latest checkpoint) or a checkpoint folder")
+    x.add_argument("--format", choices=["onnx", "torchscript"], default="onnx")
+    x.add_argument("--out", help="the file to write (default: RUN_DIR/policy.onnx or .pt)")
+    x.add_argument("--robot", type=int, help="one robot's network (default: the team's)")
+    x.set_defaults(func=_cmd_export)
     b = sub.add_parser("bench", help="run a sweep file (algorithms x N x seeds x maps)")
     b.add_argument("sweep", help="sweep YAML file, e.g. benchmarks/protocols/paper_quick.yaml")
     b.add_argument(
