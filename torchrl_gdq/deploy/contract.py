@@ -64,7 +64,7 @@ class PolicyContract:
         >>> obs = c.observation(np.full(33, 0.24), goal_distance=1.0, goal_heading=math.pi / 2)
         >>> obs.shape, float(obs[0]), round(float(obs[34]), 3)
         ((35,), 0.5, 0.5)
-        >>> c.velocities(np.array([4, 2]))  # 90 deg/s to the left at 0.1 m/s
+        >>> c.velocities(np.array([4, 2])).round(4)  # 90 deg/s to the left at 0.1 m/s
         array([0.1   , 1.5708], dtype=float32)
         >>> PolicyContract.from_json(c.to_json()) == c
         True
