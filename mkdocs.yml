@@ -107,6 +107,7 @@ nav:
       - A custom map: tutorials/custom-map.md
       - GDQ vs QMIX: tutorials/compare-qmix.md
       - Cooperative navigation: tutorials/coop-nav.md
+  - From simulation to a robot: deployment.md
   - API reference:
       - api/index.md
       - torchrl_gdq: api/package.md

@@ -24,7 +24,7 @@ needs_onnx = pytest.mark.skipif(
     bool(_MISSING) and os.environ.get("CI") != "true",
     reason=f"the export extra is not installed (missing {_MISSING}): pip install -e '.[export]'",
 )
-# ONNX exports take 10-30 s each: CI runs one team and one windowed export, RUN_SLOW=1 all
+# ONNX exports take 10-30 s each: CI runs the team parity export, RUN_SLOW=1 all of them
 slow = [
     pytest.mark.slow,
     pytest.mark.skipif(not os.environ.get("RUN_SLOW"), reason="more ONNX exports; RUN_SLOW=1"),
@@ -153,7 +153,7 @@ def test_every_algorithm_and_core_exports_torchscript(tmp_path, overrides):
 @pytest.mark.parametrize(
     "overrides",
     [
-        ["model.core=lstm", "env.history=3"],
+        pytest.param(["model.core=lstm", "env.history=3"], marks=slow),
         pytest.param(["algo=qmix"], marks=slow),
         pytest.param(["model.core=stack", "env.history=3"], marks=slow),
         pytest.param(["env.flat_actions=true"], marks=slow),
