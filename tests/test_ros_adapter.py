@@ -190,6 +190,11 @@ def test_no_goal_no_odometry_and_goal_reached_stop(contract, caplog):
     assert "goal reached" in caplog.text
     controller.update_odometry(odometry(float("nan"), 0.0, 0.0))
     assert controller.decide(scan) == (0.0, 0.0)
+    controller.update_odometry(odometry(0.0, 0.0, 0.0))
+    for x, y in ((float("inf"), 0.0), ("a", None)):
+        controller.set_goal(x, y)  # ignored: the last goal stays
+        assert controller.goal == (1.0, 1.0)
+    assert "is not a finite position: ignored" in caplog.text
 
 
 def test_odometry_and_goal_give_the_env_observation(env, contract):

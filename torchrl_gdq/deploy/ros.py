@@ -273,10 +273,14 @@ class RobotController:
 
     def set_goal(self, x: float, y: float) -> None:
         """A new goal (odometry frame, m): the observation window restarts."""
-        if not (math.isfinite(float(x)) and math.isfinite(float(y))):
-            self._stop(f"goal ({x}, {y}) is not finite: ignored")
+        try:
+            goal = (float(x), float(y))
+        except (TypeError, ValueError):
+            goal = (math.nan, math.nan)
+        if not (math.isfinite(goal[0]) and math.isfinite(goal[1])):
+            self._stop(f"goal ({x!r}, {y!r}) is not a finite position: ignored")
             return
-        self.goal = (float(x), float(y))
+        self.goal = goal
         self.reached = False
         if self.window is not None:
             self.window.clear()
