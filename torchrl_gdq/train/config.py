@@ -582,7 +582,7 @@ def load_config(
         >>> load_config(overrides=["env.robots=2"])
         Traceback (most recent call last):
         ...
-        torchrl_gdq.train.config.ConfigError: unknown config key 'env.robots': 'robots' is not in env (expected one of ['backend', 'epoch_timeout', 'flat_actions', 'history', 'horizon', 'lidar_encoding', 'lidar_noise', 'map', 'max_steps', 'n_robots', 'name', 'num_envs', 'progress', 'reward_sharing'])
+        torchrl_gdq.train.config.ConfigError: unknown config key 'env.robots': 'robots' is not in env (expected one of ['backend', ...])
     """
     data: dict[str, Any] = {}
     if path is not None:
