@@ -1,4 +1,4 @@
-"""``torchrl-gdq train | eval | resume | bench | report``: the command line of torchrl_gdq.
+"""``torchrl-gdq train | eval | resume | export | bench | report``: the command line of torchrl_gdq.
 
 Examples::
 
@@ -6,6 +6,7 @@ Examples::
     torchrl-gdq train --config my.yaml optim.lr=3e-4
     torchrl-gdq eval runs/gdq-n4-s0/latest --map test --steps 2000
     torchrl-gdq resume runs/gdq-n4-s0
+    torchrl-gdq export runs/gdq-n4-s0 --format onnx --robot 0
     torchrl-gdq bench benchmarks/protocols/paper_quick.yaml --workers 2 --report
     torchrl-gdq report runs/bench/paper_quick --reps 2000
     torchrl-gdq bench benchmarks/protocols/tiny.yaml --publish docs/results
@@ -72,13 +73,34 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from torchrl_gdq.train.evaluate import load_policy, reward_note
 
     result = evaluate_checkpoint(
-        args.checkpoint, map=args.map, steps=args.steps, num_envs=args.num_envs, seed=args.seed
+        args.checkpoint,
+        map=args.map,
+        steps=args.steps,
+        num_envs=args.num_envs,
+        seed=args.seed,
+        lidar_noise=args.lidar_noise,
+        ray_dropout=args.ray_dropout,
+        ray_dropout_value=args.ray_dropout_value,
+        control_delay=args.control_delay,
+        velocity_noise=args.velocity_noise,
     )
     print(format_table({args.map: result}, ["success", "reward", "steps", "collision"]))
     if note := reward_note(load_policy(args.checkpoint)[0]):
         print(note)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from torchrl_gdq.deploy import ExportError, export_policy
+
+    try:
+        path = export_policy(args.run_dir, args.format, out=args.out, robot=args.robot)
+    except ExportError as err:
+        print(f"torchrl-gdq: error: {err}", file=sys.stderr)
+        return 2
+    print(f"exported {args.format}: {path} (actions checked against the torch policy)")
     return 0
 
 
@@ -204,7 +226,20 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--num-envs", type=int, default=8)
     e.add_argument("--seed", type=int, default=12345)
     e.add_argument("--json", help="also write the result to this JSON file")
+    e.add_argument("--lidar-noise", type=float, default=0.0, help="range noise std (m)")
+    e.add_argument("--ray-dropout", type=float, default=0.0, help="P(a ray loses its return)")
+    e.add_argument("--ray-dropout-value", choices=["max", "zero"], default="max")
+    e.add_argument("--control-delay", type=int, default=0, help="actions this many steps late")
+    e.add_argument(
+        "--velocity-noise", type=float, default=0.0, help="P(a velocity is one table step off)"
+    )
     e.set_defaults(func=_cmd_eval)
+    x = sub.add_parser("export", help="write a run's greedy policy as ONNX or TorchScript")
+    x.add_argument("run_dir", help="a run folder (its latest checkpoint) or a checkpoint folder")
+    x.add_argument("--format", choices=["onnx", "torchscript"], default="onnx")
+    x.add_argument("--out", help="the file to write (default: RUN_DIR/policy.onnx or .pt)")
+    x.add_argument("--robot", type=int, help="one robot's network (default: the team's)")
+    x.set_defaults(func=_cmd_export)
     b = sub.add_parser("bench", help="run a sweep file (algorithms x N x seeds x maps)")
     b.add_argument("sweep", help="sweep YAML file, e.g. benchmarks/protocols/paper_quick.yaml")
     b.add_argument(
