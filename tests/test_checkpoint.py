@@ -26,8 +26,8 @@ def test_truncated_checkpoint_raises_and_keeps_the_others(tmp_path):
 
 def test_incomplete_or_foreign_checkpoint(tmp_path):
     save_checkpoint(tmp_path, "ckpt-1", {"format": 1})
-    (tmp_path / "ckpt-1" / "COMPLETE").unlink()
-    with pytest.raises(CheckpointError, match="incomplete"):
+    (tmp_path / "ckpt-1" / "MANIFEST.json").unlink()
+    with pytest.raises(CheckpointError, match="no MANIFEST.json: its save was cut short"):
         load_checkpoint(tmp_path / "ckpt-1")
     with pytest.raises(CheckpointError, match="no state.pt, and no 'latest' file that a run"):
         load_checkpoint(tmp_path / "nothing")

@@ -13,6 +13,8 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +30,8 @@ __all__ = [
     "config_from_dict",
     "saved_config",
     "save_config",
+    "check_runnable",
+    "check_same_config",
     "ENV_PRESETS",
 ]
 
@@ -337,7 +341,18 @@ _RANGES: dict[str, tuple[typing.Callable[[Any], bool], str]] = {
     "frames_per_batch": (lambda v: v >= 1, "an integer >= 1"),
     "threads": (lambda v: v >= 1, "an integer >= 1"),
     "collector_processes": (lambda v: v in (0, 1), "0 (in-process) or 1 (a collector process)"),
+    "device": (lambda v: _is_device(v), "a torch device such as cpu, cuda or cuda:1"),
 }
+
+
+def _is_device(value: str) -> bool:
+    import torch
+
+    try:
+        torch.device(value)
+    except (RuntimeError, ValueError, TypeError):
+        return False
+    return True
 
 
 def _get(cfg: TrainConfig, key: str) -> Any:
@@ -421,12 +436,57 @@ def _coerce(key: str, value: Any, hint: Any) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{key}={value!r} has the wrong type: expected a number")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key}={value!r} is not allowed: expected a finite number")
         return float(value)
     if hint is str:
         if not isinstance(value, (str, int, float)) or isinstance(value, bool):
             raise ConfigError(f"{key}={value!r} has the wrong type: expected a string")
         return str(value)
     raise ConfigError(f"{key}: unsupported annotation {hint}")  # pragma: no cover
+
+
+@dataclass(frozen=True)
+class _Text:
+    """The raw text of a ``key=value`` override, read by the type of the field it sets."""
+
+    text: str
+
+
+_INT = re.compile(r"[+-]?[0-9][0-9_]*")
+_NONFINITE = {".inf": math.inf, "+.inf": math.inf, "-.inf": -math.inf, ".nan": math.nan}
+
+
+def _from_text(key: str, text: str, hint: Any) -> Any:
+    """Parse an override's ``text`` strictly as the field type ``hint`` wants.
+
+    Strings are taken as they are (``run #1``, ``0123``, ``12:30``); integers are decimal;
+    booleans are ``true`` or ``false``; lists are ``[a, b]`` or ``a,b``.
+    """
+    origin = typing.get_origin(hint)
+    if hint is str or origin is Literal:
+        return text
+    if origin is tuple:
+        (item,) = {a for a in typing.get_args(hint) if a is not Ellipsis}
+        body = text[1:-1] if text.startswith("[") and text.endswith("]") else text
+        parts = [p.strip() for p in body.split(",")] if body.strip() else []
+        return [_from_text(key, p.strip("'\""), item) for p in parts]
+    if hint is bool:
+        if text.lower() not in ("true", "false"):
+            raise ConfigError(f"{key}={text!r} has the wrong type: expected true or false")
+        return text.lower() == "true"
+    if hint is int:
+        if not _INT.fullmatch(text):
+            raise ConfigError(f"{key}={text!r} has the wrong type: expected an integer")
+        return int(text)
+    if hint is float:
+        if text.lower() in _NONFINITE:
+            return _NONFINITE[text.lower()]
+        try:
+            return float(text)
+        except ValueError:
+            raise ConfigError(f"{key}={text!r} has the wrong type: expected a number") from None
+    return text  # pragma: no cover
 
 
 def _hints(obj: Any) -> dict[str, Any]:
@@ -452,6 +512,8 @@ def _apply(cfg: TrainConfig, key: str, value: Any) -> None:
         last = i == len(parts) - 1
         if _is_section(hint):
             if last:
+                if isinstance(value, _Text) and value.text.startswith("{"):
+                    value = _yaml(value.text, f"override {key}")
                 if isinstance(value, dict):
                     for k, v in value.items():
                         _apply(cfg, f"{key}.{k}", v)
@@ -464,11 +526,14 @@ def _apply(cfg: TrainConfig, key: str, value: Any) -> None:
             continue
         if not last:
             raise ConfigError(f"unknown config key {key!r}: {part!r} has no sub-keys")
+        if isinstance(value, _Text):
+            value = _from_text(key, value.text, hint)
         setattr(obj, part, _coerce(key, value, hint))
 
 
 def _parse_value(text: str) -> Any:
-    """YAML scalar or list; numbers YAML 1.1 reads as strings (``3e-4``) become floats."""
+    """YAML scalar or list; numbers YAML 1.1 reads as strings (``3e-4``) become floats (the
+    sweep files' axes; config overrides are read by their field's type, :func:`_from_text`)."""
     try:
         value = yaml.safe_load(text) if text != "" else ""
     except yaml.YAMLError:
@@ -481,11 +546,21 @@ def _parse_value(text: str) -> Any:
     return value
 
 
+def _yaml(text: str, what: str) -> Any:
+    """``yaml.safe_load`` (never code); a syntax error or a python tag is a ConfigError."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        detail = " ".join(str(err).split())
+        raise ConfigError(f"{what} is not valid YAML (python tags are refused): {detail}") from None
+
+
 def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ()) -> TrainConfig:
     """Build a config from nested ``data`` (e.g. a YAML file) and ``key=value`` overrides.
 
     ``algo: qmix`` (a section set to a string) sets that section's ``name``. Override values
-    are parsed as YAML scalars or lists (``model.num_cells=[64,64]``).
+    are read by the type of their field: strings as written (``logging.run_name=run #1``),
+    numbers, booleans (``true``/``false``) and lists (``model.num_cells=[64,64]``) strictly.
 
     Examples:
         >>> cfg = config_from_dict({"algo": "vdn", "env": {"n_robots": 8}}, ["optim.lr=3e-4"])
@@ -505,7 +580,7 @@ def config_from_dict(data: dict[str, Any], overrides: typing.Sequence[str] = ())
         if "=" not in item:
             raise ConfigError(f"override {item!r} is not of the form key=value")
         key, text = item.split("=", 1)
-        pairs.append((key.strip(), _parse_value(text.strip())))
+        pairs.append((key.strip(), _Text(text.strip())))
     probe = TrainConfig()  # which env? its preset goes first, the user's keys win
     for key, value in pairs:
         _apply(probe, key, value)
@@ -580,8 +655,15 @@ def load_config(
         path = Path(path)
         if not path.is_file():
             raise ConfigError(f"config file {str(path)!r} does not exist")
-        data = yaml.safe_load(path.read_text()) or {}
+        data = _yaml(_read(path), f"config file {str(path)!r}") or {}
     return config_from_dict(data, overrides)
+
+
+def _read(path: Path) -> str:
+    try:
+        return path.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"config file {str(path)!r} cannot be read: {err}") from None
 
 
 def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
@@ -615,4 +697,92 @@ def save_config(cfg: TrainConfig, path: str | Path) -> None:
         >>> load_config(path).algo.name
         'iql'
     """
-    Path(path).write_text(yaml.safe_dump(config_to_dict(cfg), sort_keys=False))
+    from torchrl_gdq.train.checkpoint import write_durably
+
+    write_durably(path, yaml.safe_dump(config_to_dict(cfg), sort_keys=False).encode())
+
+
+def check_runnable(cfg: TrainConfig) -> None:
+    """What a run needs beyond valid values, checked before anything is built or written:
+    the device exists here, and (navigation) both maps load and fit ``env.n_robots``.
+
+    Raises:
+        ConfigError: naming the key, the value and the fix.
+
+    Examples:
+        >>> check_runnable(load_config(overrides=["eval.map=nowhere"]))
+        Traceback (most recent call last):
+        ...
+        torchrl_gdq.train.config.ConfigError: eval.map='nowhere' cannot be used: cannot make a map from 'nowhere': pass a Map, a dict, a .json/.yaml path or one of ['test', 'train']
+    """
+    import torch
+
+    device = torch.device(cfg.device)
+    available = {
+        "cuda": torch.cuda.is_available,
+        "mps": lambda: torch.backends.mps.is_available(),
+    }.get(device.type, lambda: device.type in ("cpu", "meta"))
+    if device.type == "cuda" and available() and device.index is not None:
+        available = lambda: device.index < torch.cuda.device_count()  # noqa: E731
+    if not available():
+        raise ConfigError(
+            f"device={cfg.device!r} is not available on this machine: use device=cpu"
+            + (" (torch.cuda.is_available() is False)" if device.type == "cuda" else "")
+        )
+    if cfg.env.name != "navigation":
+        return
+    from torchrl_gdq.envs.maps import Map, MapError
+
+    for key in ("env.map", "eval.map"):
+        value = _get(cfg, key)
+        try:
+            Map.coerce(value).validate(n_robots=cfg.env.n_robots)
+        except MapError as err:
+            raise ConfigError(f"{key}={value!r} cannot be used: {err}") from None
+
+
+def check_same_config(cfg: TrainConfig, path: str | Path) -> None:
+    """Refuse to resume when the run folder's ``config.yaml`` no longer matches ``cfg``, the
+    config the checkpoint trained with (a missing file is fine: resume writes it again).
+
+    ``resume`` continues the saved run exactly; an edit would be ignored silently, so it is
+    refused, naming each changed key.
+
+    Examples:
+        >>> import tempfile, pathlib
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "config.yaml"
+        >>> save_config(load_config(overrides=["algo.gamma=0.9"]), path)
+        >>> check_same_config(load_config(), path)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        torchrl_gdq.train.config.ConfigError: ...config.yaml was edited after the run was saved: algo.gamma is 0.9 there, 0.99 in the checkpoint. ...
+    """
+    path = Path(path)
+    if not path.is_file():
+        return
+    data = _yaml(_read(path), f"{path}")
+    try:
+        if not isinstance(data, dict):
+            raise ConfigError(f"a config must be a mapping of keys, got {type(data).__name__}")
+        edited = saved_config(data)
+    except ConfigError as err:
+        raise ConfigError(f"{path} was edited and is no longer valid: {err}") from None
+    old, new = _flat(config_to_dict(cfg)), _flat(config_to_dict(edited))
+    changed = [k for k in old if old[k] != new.get(k)]
+    if changed:
+        diff = "; ".join(f"{k} is {new[k]!r} there, {old[k]!r} in the checkpoint" for k in changed)
+        raise ConfigError(
+            f"{path} was edited after the run was saved: {diff}. resume continues the saved run "
+            "as it was: undo the edit (or delete the file, resume writes it again), or start a "
+            f"new run with `torchrl-gdq train --config {path} logging.run_name=<another name>`"
+        )
+
+
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out

@@ -8,9 +8,20 @@ import os
 from pathlib import Path
 from typing import Any
 
+from torchrl_gdq.train.checkpoint import write_durably
 from torchrl_gdq.train.config import TrainConfig, config_to_dict
 
 __all__ = ["RunLogger", "plot_learning_curve", "plot_diagnostics"]
+
+
+def _step(line: str) -> float:
+    """The step of a torchrl CSV logger line ``step,value`` (inf for a malformed line)."""
+    try:
+        step, value = line.split(",")
+        float(value)
+        return float(step)
+    except ValueError:
+        return math.inf
 
 
 def _write_csv(path: Path, rows: list[dict[str, float]]) -> None:
@@ -58,9 +69,22 @@ class RunLogger:
         self.eval_rows: list[dict[str, float]] = []
         self.backends = [_make_backend(name, cfg, run_dir) for name in cfg.logging.backends]
 
-    def restore(self, rows: list[dict[str, float]], eval_rows: list[dict[str, float]]) -> None:
-        """Take over the rows of a resumed run (the CSVs are rewritten from them)."""
+    def restore(
+        self, rows: list[dict[str, float]], eval_rows: list[dict[str, float]], frames: int
+    ) -> None:
+        """Take over the rows of a run resumed at ``frames``: ``metrics.csv`` and ``eval.csv``
+        are rewritten from them, and the torchrl CSV logger's files are cut back to the steps
+        up to ``frames`` (each replaced atomically), so no row is logged twice."""
         self.rows, self.eval_rows = list(rows), list(eval_rows)
+        _write_csv(self.run_dir / "metrics.csv", self.rows)
+        _write_csv(self.run_dir / "eval.csv", self.eval_rows)
+        for path in sorted((self.run_dir / "torchrl_csv" / "scalars").rglob("*.csv")):
+            kept = [
+                line
+                for line in path.read_text().splitlines(keepends=True)
+                if line.endswith("\n") and _step(line) <= frames
+            ]
+            write_durably(path, "".join(kept).encode())
 
     def log(self, row: dict[str, float], step: int, eval: bool = False) -> None:
         """Append ``row`` to ``metrics.csv`` (``eval.csv`` if ``eval``) and send its finite

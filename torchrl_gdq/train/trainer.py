@@ -10,6 +10,7 @@ import functools
 import math
 import random
 import time
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -20,15 +21,27 @@ from torchrl.collectors import Collector
 
 from torchrl_gdq.train import builders
 from torchrl_gdq.train.checkpoint import load_checkpoint, prune_checkpoints, save_checkpoint
-from torchrl_gdq.train.config import TrainConfig, config_to_dict, save_config, saved_config
+from torchrl_gdq.train.config import (
+    TrainConfig,
+    check_runnable,
+    check_same_config,
+    config_to_dict,
+    save_config,
+    saved_config,
+)
 from torchrl_gdq.train.evaluate import evaluate
 from torchrl_gdq.train.logs import RunLogger
 from torchrl_gdq.train.metrics import make_task_metrics
 from torchrl_gdq.train.nstep import NStepBuilder
+from torchrl_gdq.train.replay_state import load_replay, save_replay
+from torchrl_gdq.train.run_folder import RunFolder
 
 __all__ = ["Trainer", "NonFiniteLossError"]
 
 CHECKPOINT_FORMAT = 1
+# what Trainer.resume reads from a checkpoint's state.pt
+STATE_KEYS = ("config", "loss_module", "optimizer", "scheduler", "explorer", "env", "carrier",
+              "nstep", "metrics", "counters", "history", "eval_history", "rng")  # fmt: skip
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -53,9 +66,15 @@ class Trainer:
     evaluates greedily on ``eval.map`` and writes a checkpoint; :meth:`resume` continues a run
     bit for bit.
 
+    Everything checkable is checked before anything is built or written
+    (:func:`~torchrl_gdq.train.config.check_runnable`: device, maps); the run folder is then
+    claimed exclusively (:class:`~torchrl_gdq.train.run_folder.RunFolder`) until :meth:`train`
+    ends or :meth:`close` is called.
+
     Args:
         cfg: the validated config.
-        run_dir: the run folder (created if needed).
+        run_dir: the run folder (created if needed; a folder that holds a run is refused).
+        resume: continue the run in ``run_dir`` (use :meth:`resume`, which also restores it).
 
     Examples:
         A run of a few seconds (the tutorials run longer ones; ``torchrl-gdq train`` is this):
@@ -69,9 +88,10 @@ class Trainer:
         ['eval', 'frames', 'train']
     """
 
-    def __init__(self, cfg: TrainConfig, run_dir: str | Path) -> None:
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False) -> None:
+        check_runnable(cfg)
         self.cfg = cfg
-        self.run_dir = Path(run_dir)  # created once everything below has been built
+        self.run_dir = Path(run_dir)  # claimed once everything below has been built
         torch.set_num_threads(cfg.threads)
         _seed_everything(cfg.seed)
         self.device = torch.device(cfg.device)
@@ -107,21 +127,44 @@ class Trainer:
             **(_async_collector_kwargs() if self.asynchronous else {}),
         )
         self.metrics = make_task_metrics(cfg.env.name, cfg.env.n_robots)
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.logger = RunLogger(cfg, self.run_dir)
         self.last_log = self.last_eval = self.last_ckpt = 0
         self.history: list[dict[str, float]] = []
         self.eval_history: list[dict[str, float]] = []
-        save_config(cfg, self.run_dir / "config.yaml")
+        self.final_eval: dict[str, float] | None = None  # set when the run has finished
+        self.folder = RunFolder.claim(self.run_dir, new=not resume)
+        self._release = weakref.finalize(self, self.folder.release)
+        try:
+            self.logger = RunLogger(cfg, self.run_dir)
+            save_config(cfg, self.run_dir / "config.yaml")
+        except BaseException:
+            self.close()
+            raise
 
     # ------------------------------------------------------------------ resume
     @classmethod
     def resume(cls, run_dir: str | Path) -> Trainer:
-        """Rebuild the run in ``run_dir`` from its latest checkpoint."""
-        state, buffer_dir = load_checkpoint(run_dir)
-        trainer = cls(saved_config(state["config"]), run_dir)
-        trainer.load_state_dict(state, buffer_dir)
+        """Rebuild the run in ``run_dir`` from its latest checkpoint.
+
+        Raises:
+            CheckpointError: the checkpoint is damaged, incomplete or lacks a key.
+            ConfigError: the run folder's ``config.yaml`` was edited: it no longer matches the
+                config the checkpoint trained with.
+            RunFolderError: another process writes to ``run_dir``.
+        """
+        state, buffer_dir = load_checkpoint(run_dir, require=STATE_KEYS, need_buffer=True)
+        cfg = saved_config(state["config"])
+        check_same_config(cfg, Path(run_dir) / "config.yaml")
+        trainer = cls(cfg, run_dir, resume=True)
+        try:
+            trainer.load_state_dict(state, buffer_dir)
+        except BaseException:
+            trainer.close()
+            raise
         return trainer
+
+    def close(self) -> None:
+        """Release the run folder (:meth:`train` does it when it ends)."""
+        self._release()
 
     def state_dict(self) -> dict[str, Any]:
         """Everything a bit-for-bit resume needs (tensors, numbers, strings: ``weights_only``).
@@ -155,6 +198,7 @@ class Trainer:
             },
             "history": self.history,
             "eval_history": self.eval_history,
+            "final_eval": self.final_eval,
             "rng": {
                 "torch": torch.get_rng_state(),
                 "numpy": _numpy_state_to_dict(np.random.get_state()),
@@ -184,21 +228,22 @@ class Trainer:
         )
         self.history = list(state["history"])
         self.eval_history = list(state["eval_history"])
+        self.final_eval = state.get("final_eval")
         if buffer_dir is not None:
-            self.buffer.loads(buffer_dir)
+            load_replay(self.buffer, buffer_dir)
         self._set_beta(c["beta"])
         rng = state["rng"]
         torch.set_rng_state(rng["torch"])
         np.random.set_state(_numpy_state_from_dict(rng["numpy"]))
         random.setstate(_python_state_from_list(rng["python"]))
         self.buffer_rng.set_state(rng["buffer"])
-        self.logger.restore(self.history, self.eval_history)
+        self.logger.restore(self.history, self.eval_history, self.frames)
 
     def save(self, name: str | None = None) -> Path:
         """Write a checkpoint of everything needed to resume bit-for-bit."""
         name = name or f"ckpt-{self.frames:010d}"
         keep = self.cfg.checkpoint.keep_buffer and len(self.buffer) > 0
-        write = self.buffer.dumps if keep else None
+        write = functools.partial(save_replay, self.buffer) if keep else None
         path = save_checkpoint(self.run_dir, name, self.state_dict(), write)
         prune_checkpoints(self.run_dir, self.cfg.checkpoint.keep_last)
         return path
@@ -253,14 +298,31 @@ class Trainer:
         stats["grad_norm"] = gn.detach()
         return stats
 
+    def _done(self) -> bool:
+        cfg = self.cfg
+        return self.frames >= cfg.total_frames or (
+            cfg.time_budget_s > 0 and self.train_time >= cfg.time_budget_s
+        )
+
     def train(self) -> dict[str, Any]:
-        """Run until ``total_frames`` or ``time_budget_s``; return the final summary."""
+        """Run until ``total_frames`` or ``time_budget_s``; return the final summary.
+
+        A finished run (resumed after its final checkpoint) returns that summary at once:
+        no batch is collected and nothing is written. The run folder is released at the end."""
+        try:
+            if self.final_eval is None:
+                self._train()
+            return {"train": self.metrics.summary(), "eval": self.final_eval, "frames": self.frames}
+        finally:
+            self.close()
+
+    def _train(self) -> None:
         cfg = self.cfg
         bar = _progress(cfg, self.frames)
         update_stats: list[dict[str, torch.Tensor]] = []
         t_start = time.perf_counter() - self.train_time
         try:
-            for batch in self.collector:
+            for batch in [] if self._done() else self.collector:
                 n = batch.numel()
                 self.frames += n
                 self.explorer.step(n)
@@ -275,9 +337,7 @@ class Trainer:
                 if self.asynchronous:
                     self.collector.update_policy_weights_()
                 self.train_time = time.perf_counter() - t_start
-                done = self.frames >= cfg.total_frames or (
-                    cfg.time_budget_s > 0 and self.train_time >= cfg.time_budget_s
-                )
+                done = self._done()
                 if self.frames - self.last_log >= cfg.logging.interval_frames or done:
                     self._log(update_stats, bar)
                     update_stats = []
@@ -285,8 +345,10 @@ class Trainer:
                     self.frames - self.last_eval >= cfg.eval.interval_frames
                 ):
                     self.run_eval()
-                if cfg.checkpoint.interval_frames and (
-                    self.frames - self.last_ckpt >= cfg.checkpoint.interval_frames
+                if (
+                    cfg.checkpoint.interval_frames
+                    and self.frames - self.last_ckpt >= cfg.checkpoint.interval_frames
+                    and not done  # the final checkpoint follows, under the same name
                 ):
                     self.last_ckpt = self.frames
                     self.save()
@@ -299,10 +361,10 @@ class Trainer:
                 bar.close()
             if self.asynchronous:
                 self.collector.shutdown()
-        final_eval = self.run_eval(gif=cfg.eval.gif)
+        self.final_eval = {k: float(v) for k, v in self.run_eval(gif=cfg.eval.gif).items()}
+        self.last_ckpt = self.frames
         self.save()
         self.logger.finish()
-        return {"train": self.metrics.summary(), "eval": final_eval, "frames": self.frames}
 
     def _log(self, update_stats: list[dict[str, torch.Tensor]], bar: Any) -> None:
         self.last_log = self.frames

@@ -1,0 +1,138 @@
+"""The replay buffer as plain tensors: written and read without pickle.
+
+A buffer folder holds three files, each read with ``torch.load(weights_only=True)``:
+
+- ``storage.pt``: the filled rows only (``len(buffer)`` of them, in storage order), as a nested
+  dict of tensors;
+- ``sampler.pt``: the prioritized sampler's sum- and min-tree leaves of those rows and its
+  running maximum priority (an empty dict for uniform sampling);
+- ``writer.pt``: the writer's cursor and write count.
+
+:func:`load_replay` puts them back into a fresh buffer of the same config, so sampling continues
+exactly as it would have in the saved process.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from torchrl.data.replay_buffers.samplers import PrioritizedSampler
+
+from torchrl_gdq.train.checkpoint import CheckpointError
+
+__all__ = ["save_replay", "load_replay", "REPLAY_FILES"]
+
+REPLAY_FILES = ("storage.pt", "sampler.pt", "writer.pt")
+
+
+def save_replay(buffer: Any, folder: str | Path) -> None:
+    """Write the filled rows, the sampler's trees and the writer's cursor of ``buffer``.
+
+    Args:
+        buffer: a torchrl replay buffer on a ``LazyTensorStorage`` (prioritized or uniform).
+        folder: the folder to create and fill (``storage.pt``, ``sampler.pt``, ``writer.pt``).
+
+    Examples:
+        >>> import tempfile
+        >>> from torchrl_gdq.train import builders, load_config
+        >>> cfg = load_config(overrides=["replay.capacity=100", "replay.batch_size=4"])
+        >>> buffer = builders.make_replay(cfg, torch.Generator())
+        >>> _ = buffer.extend(TensorDict({"x": torch.arange(10.0)}, [10]))
+        >>> folder = Path(tempfile.mkdtemp()) / "buffer"
+        >>> save_replay(buffer, folder)
+        >>> again = builders.make_replay(cfg, torch.Generator())
+        >>> load_replay(again, folder)
+        >>> len(again), again[3]["x"].item()
+        (10, 3.0)
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True)
+    n = len(buffer)
+    rows = buffer._storage._storage[:n]
+    torch.save(rows.to("cpu").to_dict(), folder / "storage.pt")
+    sampler = buffer._sampler
+    trees: dict[str, Any] = {}
+    if isinstance(sampler, PrioritizedSampler):
+        index = torch.arange(n)
+        value, at = sampler._max_priority
+        trees = {
+            "sum": torch.as_tensor(sampler._sum_tree[index]).clone(),
+            "min": torch.as_tensor(sampler._min_tree[index]).clone(),
+            "max_priority": _cpu(value),
+            "max_priority_index": _cpu(at),
+        }
+    torch.save(trees, folder / "sampler.pt")
+    writer = buffer._writer
+    torch.save(
+        {"cursor": int(writer._cursor), "write_count": int(writer._write_count), "rows": n},
+        folder / "writer.pt",
+    )
+
+
+def load_replay(buffer: Any, folder: str | Path) -> None:
+    """Fill the empty ``buffer`` from :func:`save_replay`'s ``folder`` (no code is run).
+
+    Raises:
+        CheckpointError: a file is missing, is not plain tensors, or disagrees with the others
+            or with the buffer (row counts, capacity, prioritized or not).
+    """
+    folder = Path(folder)
+    rows, trees, writer = (_load(folder / name) for name in REPLAY_FILES)
+    if not isinstance(rows, dict) or not isinstance(trees, dict) or not isinstance(writer, dict):
+        raise CheckpointError(f"replay buffer {folder} is not a torchrl_gdq buffer")
+    n = writer.get("rows")
+    capacity = buffer._storage.max_size
+    if not isinstance(n, int) or not 0 <= n <= capacity:
+        raise CheckpointError(
+            f"replay buffer {folder / 'writer.pt'}: rows={n!r}, expected an integer in "
+            f"[0, replay.capacity={capacity}]"
+        )
+    try:
+        data = TensorDict.from_dict(rows, batch_size=[n])
+    except Exception as err:
+        raise CheckpointError(
+            f"replay buffer {folder / 'storage.pt'} does not hold {n} rows: {err}"
+        ) from err
+    sampler = buffer._sampler
+    prioritized = isinstance(sampler, PrioritizedSampler)
+    if prioritized != bool(trees):
+        raise CheckpointError(
+            f"replay buffer {folder / 'sampler.pt'}: saved "
+            f"{'with' if trees else 'without'} priorities, but replay.prioritized="
+            f"{str(prioritized).lower()}"
+        )
+    if prioritized and not (trees["sum"].shape == trees["min"].shape == (n,)):
+        raise CheckpointError(
+            f"replay buffer {folder / 'sampler.pt'}: trees of shape {tuple(trees['sum'].shape)} "
+            f"and {tuple(trees['min'].shape)}, expected ({n},) each"
+        )
+    if n:
+        buffer._storage.set(torch.arange(n), data.to(buffer._storage.device))
+    buffer._storage._len = n
+    buffer._writer._cursor = writer["cursor"]
+    buffer._writer._write_count = writer["write_count"]
+    if prioritized and n:
+        index = torch.arange(n)
+        sampler._sum_tree[index] = trees["sum"]
+        sampler._min_tree[index] = trees["min"]
+    if prioritized:
+        value, at = trees["max_priority"], trees["max_priority_index"]
+        sampler._max_priority = None if value is None else (value, at)
+
+
+def _cpu(x: Any) -> Any:
+    return x.detach().to("cpu").clone() if isinstance(x, torch.Tensor) else x
+
+
+def _load(path: Path) -> Any:
+    if not path.is_file():
+        raise CheckpointError(f"replay buffer file {path} is missing")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # truncated, not a torch file, or a pickle of anything but tensors
+        raise CheckpointError(
+            f"replay buffer file {path} is truncated or corrupted: {err}"
+        ) from err
