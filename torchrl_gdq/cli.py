@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import secrets
 import sys
 import time
 from collections.abc import Sequence
@@ -40,8 +41,8 @@ def format_table(rows: dict[str, dict[str, float]], columns: Sequence[str]) -> s
 def _run_name(cfg) -> str:
     if cfg.logging.run_name:
         return cfg.logging.run_name
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    return f"{cfg.algo.name}-{cfg.env.name}-n{cfg.env.n_robots}-s{cfg.seed}-{stamp}"
+    stamp = time.strftime("%Y%m%d-%H%M%S")  # and 24 random bits: two runs never share a name
+    return f"{cfg.algo.name}-{cfg.env.name}-n{cfg.env.n_robots}-s{cfg.seed}-{stamp}-{secrets.token_hex(3)}"
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -66,6 +67,12 @@ def _cmd_resume(args: argparse.Namespace) -> int:
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     from torchrl_gdq.train import evaluate_checkpoint
+    from torchrl_gdq.train.config import ConfigError
+
+    for flag, value, least in (("--steps", args.steps, 1), ("--num-envs", args.num_envs, 1),
+                               ("--seed", args.seed, 0)):  # fmt: skip
+        if value < least:
+            raise ConfigError(f"eval {flag} {value} is not allowed: expected an integer >= {least}")
 
     result = evaluate_checkpoint(
         args.checkpoint, map=args.map, steps=args.steps, num_envs=args.num_envs, seed=args.seed
@@ -216,11 +223,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     from torchrl_gdq.envs.maps import MapError
     from torchrl_gdq.train.checkpoint import CheckpointError
     from torchrl_gdq.train.config import ConfigError
+    from torchrl_gdq.train.run_folder import RunFolderError
 
     try:
         return args.func(args)
-    except (ConfigError, CheckpointError, MapError) as err:
-        print(f"torchrl-gdq: error: {err}", file=sys.stderr)
+    except (ConfigError, CheckpointError, MapError, RunFolderError) as err:
+        message = " ".join(str(err).split())  # one line, whatever the message holds
+        print(f"torchrl-gdq: error: {message}", file=sys.stderr)
         return 2
 
 

@@ -39,6 +39,12 @@ __all__ = ["Box", "Circle", "Map", "MapError", "Segment", "Start", "Wall"]
 
 ROBOT_RADIUS = 0.105
 _EPS = 1e-9
+# Input limits: what a map may hold, and how much work its validation may take.
+MAX_ELEMENTS = 1_000  # walls + boxes + circles + segments
+MAX_STARTS = 1_000
+MAX_GRID_POINTS = 1_000_000  # goal-room grid points, 5 cm apart (a 50 m x 50 m room)
+MAX_CHECK_PAIRS = 20_000_000  # grid points x elements distances computed by validate()
+_CHUNK_PAIRS = 1 << 20  # point-element distances held in memory at once (float64)
 
 
 class MapError(ValueError):
@@ -222,6 +228,9 @@ class Map:
             value = data.get(key, None) or []
             if not isinstance(value, Sequence) or isinstance(value, str | bytes):
                 raise MapError(f"'{key}' must be a list, got {type(value).__name__}")
+            limit = MAX_STARTS if key == "starts" else MAX_ELEMENTS
+            if len(value) > limit:
+                raise MapError(f"'{key}' has {len(value)} entries: at most {limit} are allowed")
             return list(enumerate(value))
 
         walls = tuple(
@@ -285,18 +294,27 @@ class Map:
     @classmethod
     def from_file(cls, path: str | Path) -> Map:
         """Reads a map from a ``.json``, ``.yaml`` or ``.yml`` file (YAML via ``safe_load``)."""
-        path = Path(path)
-        text = path.read_text()
-        if path.suffix.lower() in (".yaml", ".yml"):
-            import yaml
+        import yaml
 
-            data = yaml.safe_load(text)
-        elif path.suffix.lower() == ".json":
-            data = json.loads(text)
-        else:
+        path = Path(path)
+        if path.suffix.lower() not in (".json", ".yaml", ".yml"):
             raise MapError(
                 f"{path}: unknown map file type {path.suffix!r} (use .json, .yaml or .yml)"
             )
+        try:
+            text = path.read_text()
+            if path.suffix.lower() == ".json":
+                data = json.loads(text)
+            else:
+                data = yaml.safe_load(text)
+        except FileNotFoundError:
+            raise MapError(f"map file {path} does not exist") from None
+        except (OSError, UnicodeDecodeError, ValueError, yaml.YAMLError) as err:
+            detail = " ".join(str(err).split())
+            raise MapError(
+                f"map file {path} cannot be read as {path.suffix[1:].upper()} (python tags are "
+                f"refused): {detail}"
+            ) from None
         return cls.from_dict(data, name=path.stem)
 
     @classmethod
@@ -353,6 +371,7 @@ class Map:
             raise MapError(
                 f"map {self.name!r}: bounds {list(self.bounds)} must be finite with xmin < xmax and ymin < ymax"
             )
+        self._check_limits()
 
         def inside(pt, what, margin=0.0):
             x, y = pt
@@ -405,14 +424,13 @@ class Map:
         pts = torch.tensor([[s.x, s.y] for s in self.starts], dtype=torch.float64)
         for i, s in enumerate(self.starts):
             inside((s.x, s.y), f"starts[{i}]")
-        clear = self.element_clearances(pts)  # [P,E]
+        clear, nearest = _nearest_element(self, pts)  # [P] each
         for i in range(len(self.starts)):
-            j = int(clear[i].argmin())
-            if clear[i, j] < robot_radius:
-                where = "inside" if clear[i, j] < 0 else "too close to"
+            if clear[i] < robot_radius:
+                where = "inside" if clear[i] < 0 else "too close to"
                 raise MapError(
                     f"map {self.name!r}: starts[{i}] at ({self.starts[i].x:g}, {self.starts[i].y:g}) is {where} "
-                    f"{names[j]} (clearance {float(clear[i, j]):.3f} m < robot radius {robot_radius} m)"
+                    f"{names[int(nearest[i])]} (clearance {float(clear[i]):.3f} m < robot radius {robot_radius} m)"
                 )
         d = torch.cdist(pts, pts) + torch.eye(len(pts), dtype=torch.float64) * 1e9
         i, j = divmod(int(d.argmin()), len(pts))
@@ -424,11 +442,11 @@ class Map:
         # room for goals: a grid of candidate goal positions
         free = self._free_grid(goal_clearance)
         lo, hi = goal_distance
-        if free.shape[0]:
-            dist = torch.cdist(pts, free)
-            reach = ((dist >= lo) & (dist <= hi)).any(-1)
-        else:
-            reach = torch.zeros(len(pts), dtype=torch.bool)
+        reach = torch.zeros(len(pts), dtype=torch.bool)
+        step = max(1, _CHUNK_PAIRS // len(pts))
+        for k in range(0, free.shape[0], step):
+            dist = torch.cdist(pts, free[k : k + step])
+            reach |= ((dist >= lo) & (dist <= hi)).any(-1)
         for i in range(len(self.starts)):
             if not bool(reach[i]):
                 raise MapError(
@@ -444,6 +462,32 @@ class Map:
         self._checked[key] = True
         return self
 
+    def _check_limits(self) -> None:
+        """Element counts and validation work within :data:`MAX_ELEMENTS`, :data:`MAX_STARTS`,
+        :data:`MAX_GRID_POINTS` and :data:`MAX_CHECK_PAIRS` (a :class:`MapError` otherwise)."""
+        elements = len(self.walls) + len(self.boxes) + len(self.circles) + len(self.segments)
+        if elements > MAX_ELEMENTS:
+            raise MapError(
+                f"map {self.name!r} has {elements} walls, boxes, circles and segments: at most "
+                f"{MAX_ELEMENTS} are allowed"
+            )
+        if len(self.starts) > MAX_STARTS:
+            raise MapError(
+                f"map {self.name!r} has {len(self.starts)} start slots: at most {MAX_STARTS} are allowed"
+            )
+        points = math.ceil(self.width / 0.05) * math.ceil(self.height / 0.05)
+        if points > MAX_GRID_POINTS:
+            raise MapError(
+                f"map {self.name!r}: a room of {self.width:g} m x {self.height:g} m has {points} "
+                f"goal grid points 5 cm apart: at most {MAX_GRID_POINTS} are allowed (e.g. 50 m x 50 m)"
+            )
+        if points * (elements + 1) > MAX_CHECK_PAIRS:
+            raise MapError(
+                f"map {self.name!r}: {elements} elements in a {self.width:g} m x {self.height:g} m "
+                f"room take {points * (elements + 1)} point-element distances to validate: at most "
+                f"{MAX_CHECK_PAIRS} are allowed (fewer elements or a smaller room)"
+            )
+
     def _free_grid(self, clearance: float) -> torch.Tensor:
         """Grid points (5 cm apart) with at least ``clearance`` from every obstacle (cached)."""
         key = ("free", clearance)
@@ -457,7 +501,21 @@ def _free_grid_points(m: Map, clearance: float, h: float = 0.05) -> torch.Tensor
     xs = torch.arange(x0 + h / 2, x1, h, dtype=torch.float64)
     ys = torch.arange(y0 + h / 2, y1, h, dtype=torch.float64)
     grid = torch.cartesian_prod(xs, ys)
-    return grid[m.element_clearances(grid).amin(-1) >= clearance]
+    return grid[_nearest_element(m, grid)[0] >= clearance]
+
+
+def _nearest_element(m: Map, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Clearance ``[P]`` of each point to its nearest element, and that element's index in
+    :meth:`Map.element_names`: in chunks of points, so memory stays bounded whatever the map."""
+    elements = len(m.element_names())
+    step = max(1, _CHUNK_PAIRS // elements)
+    parts = [
+        m.element_clearances(points[k : k + step]).min(-1) for k in range(0, len(points), step)
+    ]
+    if not parts:
+        empty = torch.zeros(0, dtype=torch.float64)
+        return empty, empty.long()
+    return torch.cat([p.values for p in parts]), torch.cat([p.indices for p in parts])
 
 
 def _greedy_packing(points: torch.Tensor, spacing: float, need: int) -> int:

@@ -726,6 +726,11 @@ class MultiRobotNavEnv(NestedResetMixin, EnvBase):
                     raise ValueError(
                         f"place(): {name} has shape {tuple(v.shape)}, expected {shape}"
                     )
+                if not bool(torch.isfinite(v).all()):
+                    bad = (~torch.isfinite(v)).nonzero()[0].tolist()
+                    raise ValueError(
+                        f"place(): {name}{bad} is {v[tuple(bad)].item()}: expected finite values"
+                    )
                 setattr(self, name, v.clone())
         if theta is not None:
             self.theta = wrap_angle(self.theta)

@@ -457,6 +457,11 @@ _INT = re.compile(r"[+-]?[0-9][0-9_]*")
 _NONFINITE = {".inf": math.inf, "+.inf": math.inf, "-.inf": -math.inf, ".nan": math.nan}
 
 
+def _shown(text: str) -> str:
+    """An override's text in a message, as YAML would read it (``2.5``, ``True``, ``'x'``)."""
+    return repr(_parse_value(text))
+
+
 def _from_text(key: str, text: str, hint: Any) -> Any:
     """Parse an override's ``text`` strictly as the field type ``hint`` wants.
 
@@ -473,11 +478,11 @@ def _from_text(key: str, text: str, hint: Any) -> Any:
         return [_from_text(key, p.strip("'\""), item) for p in parts]
     if hint is bool:
         if text.lower() not in ("true", "false"):
-            raise ConfigError(f"{key}={text!r} has the wrong type: expected true or false")
+            raise ConfigError(f"{key}={_shown(text)} has the wrong type: expected true or false")
         return text.lower() == "true"
     if hint is int:
         if not _INT.fullmatch(text):
-            raise ConfigError(f"{key}={text!r} has the wrong type: expected an integer")
+            raise ConfigError(f"{key}={_shown(text)} has the wrong type: expected an integer")
         return int(text)
     if hint is float:
         if text.lower() in _NONFINITE:
@@ -485,7 +490,9 @@ def _from_text(key: str, text: str, hint: Any) -> Any:
         try:
             return float(text)
         except ValueError:
-            raise ConfigError(f"{key}={text!r} has the wrong type: expected a number") from None
+            raise ConfigError(
+                f"{key}={_shown(text)} has the wrong type: expected a number"
+            ) from None
     return text  # pragma: no cover
 
 

@@ -8,8 +8,9 @@ A buffer folder holds three files, each read with ``torch.load(weights_only=True
   running maximum priority (an empty dict for uniform sampling);
 - ``writer.pt``: the writer's cursor and write count.
 
-:func:`load_replay` puts them back into a fresh buffer of the same config, so sampling continues
-exactly as it would have in the saved process.
+:func:`read_replay` reads and checks them (before anything is built); :func:`restore_replay` puts
+them into a fresh buffer of the same config, so sampling continues exactly as it would have in
+the saved process.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from torchrl.data.replay_buffers.samplers import PrioritizedSampler
 
 from torchrl_gdq.train.checkpoint import CheckpointError
 
-__all__ = ["save_replay", "load_replay", "REPLAY_FILES"]
+__all__ = ["save_replay", "read_replay", "restore_replay", "REPLAY_FILES"]
 
 REPLAY_FILES = ("storage.pt", "sampler.pt", "writer.pt")
 
@@ -44,7 +45,7 @@ def save_replay(buffer: Any, folder: str | Path) -> None:
         >>> folder = Path(tempfile.mkdtemp()) / "buffer"
         >>> save_replay(buffer, folder)
         >>> again = builders.make_replay(cfg, torch.Generator())
-        >>> load_replay(again, folder)
+        >>> restore_replay(again, read_replay(folder))
         >>> len(again), again[3]["x"].item()
         (10, 3.0)
     """
@@ -72,23 +73,24 @@ def save_replay(buffer: Any, folder: str | Path) -> None:
     )
 
 
-def load_replay(buffer: Any, folder: str | Path) -> None:
-    """Fill the empty ``buffer`` from :func:`save_replay`'s ``folder`` (no code is run).
+def read_replay(folder: str | Path) -> dict[str, Any]:
+    """Read :func:`save_replay`'s ``folder`` (``weights_only``: no code is run) and check that
+    its files agree with each other.
+
+    Returns:
+        ``{"rows": TensorDict [n], "trees": dict, "writer": dict}`` for :func:`restore_replay`.
 
     Raises:
-        CheckpointError: a file is missing, is not plain tensors, or disagrees with the others
-            or with the buffer (row counts, capacity, prioritized or not).
+        CheckpointError: a file is missing, is not plain tensors, or disagrees with the others.
     """
     folder = Path(folder)
     rows, trees, writer = (_load(folder / name) for name in REPLAY_FILES)
-    if not isinstance(rows, dict) or not isinstance(trees, dict) or not isinstance(writer, dict):
+    if not all(isinstance(x, dict) for x in (rows, trees, writer)):
         raise CheckpointError(f"replay buffer {folder} is not a torchrl_gdq buffer")
     n = writer.get("rows")
-    capacity = buffer._storage.max_size
-    if not isinstance(n, int) or not 0 <= n <= capacity:
+    if not isinstance(n, int) or n < 0:
         raise CheckpointError(
-            f"replay buffer {folder / 'writer.pt'}: rows={n!r}, expected an integer in "
-            f"[0, replay.capacity={capacity}]"
+            f"replay buffer {folder / 'writer.pt'}: rows={n!r}, expected an integer >= 0"
         )
     try:
         data = TensorDict.from_dict(rows, batch_size=[n])
@@ -96,18 +98,33 @@ def load_replay(buffer: Any, folder: str | Path) -> None:
         raise CheckpointError(
             f"replay buffer {folder / 'storage.pt'} does not hold {n} rows: {err}"
         ) from err
+    if trees and not (trees["sum"].shape == trees["min"].shape == (n,)):
+        raise CheckpointError(
+            f"replay buffer {folder / 'sampler.pt'}: trees of shape {tuple(trees['sum'].shape)} "
+            f"and {tuple(trees['min'].shape)}, expected ({n},) each"
+        )
+    return {"rows": data, "trees": trees, "writer": writer, "folder": str(folder)}
+
+
+def restore_replay(buffer: Any, saved: dict[str, Any]) -> None:
+    """Fill the empty ``buffer`` with :func:`read_replay`'s ``saved``.
+
+    Raises:
+        CheckpointError: the saved buffer does not fit ``buffer`` (more rows than its
+            capacity; prioritized or not).
+    """
+    data, trees, writer, folder = saved["rows"], saved["trees"], saved["writer"], saved["folder"]
+    n, capacity = data.shape[0], buffer._storage.max_size
+    if n > capacity:
+        raise CheckpointError(
+            f"replay buffer {folder} holds {n} rows, more than replay.capacity={capacity}"
+        )
     sampler = buffer._sampler
     prioritized = isinstance(sampler, PrioritizedSampler)
     if prioritized != bool(trees):
         raise CheckpointError(
-            f"replay buffer {folder / 'sampler.pt'}: saved "
-            f"{'with' if trees else 'without'} priorities, but replay.prioritized="
-            f"{str(prioritized).lower()}"
-        )
-    if prioritized and not (trees["sum"].shape == trees["min"].shape == (n,)):
-        raise CheckpointError(
-            f"replay buffer {folder / 'sampler.pt'}: trees of shape {tuple(trees['sum'].shape)} "
-            f"and {tuple(trees['min'].shape)}, expected ({n},) each"
+            f"replay buffer {folder}: saved {'with' if trees else 'without'} priorities, but "
+            f"replay.prioritized={str(prioritized).lower()}"
         )
     if n:
         buffer._storage.set(torch.arange(n), data.to(buffer._storage.device))

@@ -6,6 +6,7 @@ algorithm runs is decided by :func:`~torchrl_gdq.train.builders.make_loss` alone
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import random
@@ -33,7 +34,7 @@ from torchrl_gdq.train.evaluate import evaluate
 from torchrl_gdq.train.logs import RunLogger
 from torchrl_gdq.train.metrics import make_task_metrics
 from torchrl_gdq.train.nstep import NStepBuilder
-from torchrl_gdq.train.replay_state import load_replay, save_replay
+from torchrl_gdq.train.replay_state import read_replay, restore_replay, save_replay
 from torchrl_gdq.train.run_folder import RunFolder
 
 __all__ = ["Trainer", "NonFiniteLossError"]
@@ -91,7 +92,19 @@ class Trainer:
     def __init__(self, cfg: TrainConfig, run_dir: str | Path, *, resume: bool = False) -> None:
         check_runnable(cfg)
         self.cfg = cfg
-        self.run_dir = Path(run_dir)  # claimed once everything below has been built
+        self.run_dir = Path(run_dir)
+        self.folder = RunFolder.claim(self.run_dir, new=not resume)
+        self._release = weakref.finalize(self, self.folder.release)
+        try:
+            self._build(cfg)
+        except BaseException:
+            self.close()
+            if not resume:  # leave no empty folder behind
+                with contextlib.suppress(OSError):
+                    self.run_dir.rmdir()
+            raise
+
+    def _build(self, cfg: TrainConfig) -> None:
         torch.set_num_threads(cfg.threads)
         _seed_everything(cfg.seed)
         self.device = torch.device(cfg.device)
@@ -131,14 +144,8 @@ class Trainer:
         self.history: list[dict[str, float]] = []
         self.eval_history: list[dict[str, float]] = []
         self.final_eval: dict[str, float] | None = None  # set when the run has finished
-        self.folder = RunFolder.claim(self.run_dir, new=not resume)
-        self._release = weakref.finalize(self, self.folder.release)
-        try:
-            self.logger = RunLogger(cfg, self.run_dir)
-            save_config(cfg, self.run_dir / "config.yaml")
-        except BaseException:
-            self.close()
-            raise
+        self.logger = RunLogger(cfg, self.run_dir)
+        save_config(cfg, self.run_dir / "config.yaml")
 
     # ------------------------------------------------------------------ resume
     @classmethod
@@ -152,11 +159,12 @@ class Trainer:
             RunFolderError: another process writes to ``run_dir``.
         """
         state, buffer_dir = load_checkpoint(run_dir, require=STATE_KEYS, need_buffer=True)
+        replay = read_replay(buffer_dir) if buffer_dir is not None else None
         cfg = saved_config(state["config"])
         check_same_config(cfg, Path(run_dir) / "config.yaml")
         trainer = cls(cfg, run_dir, resume=True)
         try:
-            trainer.load_state_dict(state, buffer_dir)
+            trainer.load_state_dict(state, replay)
         except BaseException:
             trainer.close()
             raise
@@ -207,8 +215,8 @@ class Trainer:
             },
         }
 
-    def load_state_dict(self, state: dict[str, Any], buffer_dir: Path | None) -> None:
-        """Restore :meth:`state_dict` (and the replay buffer from ``buffer_dir``, if saved)."""
+    def load_state_dict(self, state: dict[str, Any], replay: dict[str, Any] | None) -> None:
+        """Restore :meth:`state_dict` (and the replay buffer :func:`read_replay` read, if saved)."""
         self.loss_module.load_state_dict(state["loss_module"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
@@ -229,8 +237,8 @@ class Trainer:
         self.history = list(state["history"])
         self.eval_history = list(state["eval_history"])
         self.final_eval = state.get("final_eval")
-        if buffer_dir is not None:
-            load_replay(self.buffer, buffer_dir)
+        if replay is not None:
+            restore_replay(self.buffer, replay)
         self._set_beta(c["beta"])
         rng = state["rng"]
         torch.set_rng_state(rng["torch"])
