@@ -33,6 +33,7 @@ __all__ = [
     "verify_checkpoint",
     "fsync_dir",
     "write_durably",
+    "load_error",
 ]
 
 MANIFEST = "MANIFEST.json"
@@ -66,8 +67,11 @@ def _fsync_file(path: Path) -> None:
 
 def write_durably(path: str | Path, data: bytes) -> None:
     """Replace ``path`` by ``data`` atomically and durably: a temporary file, fsynced, renamed,
-    then the folder fsynced. A crash leaves the old content or the new one, never a mix."""
+    then the folder fsynced. A crash leaves the old content or the new one, never a mix; a file
+    that already holds ``data`` is left alone."""
     path = Path(path)
+    if path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data:
+        return  # already there: nothing to write
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "wb") as f:
         f.write(data)
@@ -75,6 +79,16 @@ def write_durably(path: str | Path, data: bytes) -> None:
         os.fsync(f.fileno())
     os.replace(tmp, path)
     fsync_dir(path.parent)
+
+
+def load_error(err: Exception) -> str:
+    """A one-line reason why ``torch.load(weights_only=True)`` refused a file (the global it
+    would have had to import, when that is the reason)."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    for line in lines:
+        if "Unsupported global" in line or "Unsupported operand" in line:
+            return f"it is not plain tensors ({line.rstrip('.')}): a checkpoint never holds code"
+    return lines[0] if lines else type(err).__name__
 
 
 def _sha256(path: Path) -> str:
@@ -311,7 +325,7 @@ def load_checkpoint(
         state = torch.load(path / "state.pt", map_location="cpu", weights_only=True)
     except Exception as err:  # truncated zip, bad pickle, non-weights content
         raise CheckpointError(
-            f"checkpoint {path / 'state.pt'} is truncated or corrupted: {err}"
+            f"checkpoint {path / 'state.pt'} is truncated or corrupted: {load_error(err)}"
         ) from err
     if not isinstance(state, dict) or "format" not in state:
         raise CheckpointError(f"checkpoint {path / 'state.pt'} is not a torchrl_gdq checkpoint")

@@ -22,7 +22,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data.replay_buffers.samplers import PrioritizedSampler
 
-from torchrl_gdq.train.checkpoint import CheckpointError
+from torchrl_gdq.train.checkpoint import CheckpointError, load_error
 
 __all__ = ["save_replay", "read_replay", "restore_replay", "REPLAY_FILES"]
 
@@ -53,7 +53,7 @@ def save_replay(buffer: Any, folder: str | Path) -> None:
     folder.mkdir(parents=True)
     n = len(buffer)
     rows = buffer._storage._storage[:n]
-    torch.save(rows.to("cpu").to_dict(), folder / "storage.pt")
+    torch.save(rows.to("cpu").clone().to_dict(), folder / "storage.pt")  # no view of the rest
     sampler = buffer._sampler
     trees: dict[str, Any] = {}
     if isinstance(sampler, PrioritizedSampler):
@@ -151,5 +151,5 @@ def _load(path: Path) -> Any:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # truncated, not a torch file, or a pickle of anything but tensors
         raise CheckpointError(
-            f"replay buffer file {path} is truncated or corrupted: {err}"
+            f"replay buffer file {path} is truncated or corrupted: {load_error(err)}"
         ) from err
