@@ -124,4 +124,5 @@ nav:
       - "Cooperative navigation (2-core CPU)": results/coop_nav-2core/report.md
       - "  where it ran ": results/coop_nav-2core/machine.md
   - GDQ stability notes: gdq-stability.md
+  - Reliability: reliability.md
   - About these docs: about-docs.md

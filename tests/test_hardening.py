@@ -151,6 +151,8 @@ def test_a_state_without_a_key_is_named(run, capsys):
     torch.save(state, run / CKPT / "state.pt")
     _reseal(run / CKPT)
     _resume_fails(run, capsys, "has no ['config']")
+    assert cli_main(["eval", str(run), "--steps", "10"]) == 2
+    assert "has no ['config']" in capsys.readouterr().err
 
 
 def test_a_checkpoint_holds_only_the_filled_rows_of_the_buffer(runs):

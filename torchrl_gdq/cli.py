@@ -66,13 +66,14 @@ def _cmd_resume(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from torchrl_gdq.train import evaluate_checkpoint
+    from torchrl_gdq.train import evaluate_checkpoint, load_checkpoint
     from torchrl_gdq.train.config import ConfigError
 
     for flag, value, least in (("--steps", args.steps, 1), ("--num-envs", args.num_envs, 1),
                                ("--seed", args.seed, 0)):  # fmt: skip
         if value < least:
             raise ConfigError(f"eval {flag} {value} is not allowed: expected an integer >= {least}")
+    load_checkpoint(args.checkpoint, require=("config", "loss_module"))  # a named error first
 
     result = evaluate_checkpoint(
         args.checkpoint, map=args.map, steps=args.steps, num_envs=args.num_envs, seed=args.seed
