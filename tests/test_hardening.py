@@ -139,6 +139,9 @@ def test_a_missing_an_extra_or_an_altered_file_is_named(run, capsys):
     (ckpt / "notes.txt").write_text("extra")
     _resume_fails(run, capsys, "notes.txt is not in MANIFEST.json")
     (ckpt / "notes.txt").unlink()
+    shutil.move(ckpt / "buffer", run / "buffer")  # the whole buffer, of a run still to train
+    _resume_fails(run, capsys, "its replay buffer (buffer/, listed in MANIFEST.json) was removed")
+    shutil.move(run / "buffer", ckpt / "buffer")
     data = bytearray((ckpt / "state.pt").read_bytes())
     data[-100] ^= 1
     (ckpt / "state.pt").write_bytes(bytes(data))
@@ -254,6 +257,7 @@ def test_resume_refuses_an_edited_config_file(run, capsys):
 def test_a_finished_run_resumes_as_finished(runs, tmp_path):
     full = tmp_path / "full"
     shutil.copytree(runs["full"], full)
+    shutil.rmtree(full / "ckpt-0000000512" / "buffer")  # as a finished sweep removes it
     before = {p.name: p.stat().st_mtime_ns for p in full.iterdir()}
     resumed = Trainer.resume(full)
     out = resumed.train()

@@ -255,7 +255,13 @@ def verify_checkpoint(path: str | Path, need_buffer: bool = True) -> bool:
     present = set(_files(path))
     buffered = {rel for rel in expected if rel.startswith("buffer/")}
     has_buffer = (path / "buffer").is_dir()
-    if not has_buffer and not need_buffer:
+    if not has_buffer and buffered:
+        if need_buffer:
+            raise CheckpointError(
+                f"checkpoint {path}: its replay buffer (buffer/, listed in {MANIFEST}) was "
+                "removed, and resuming needs it: resume from an earlier checkpoint (point "
+                "'latest' at it) or start a new run"
+            )
         expected = {rel: v for rel, v in expected.items() if rel not in buffered}
     for rel in sorted(set(expected) - present):
         raise CheckpointError(f"checkpoint {path}: {rel} is missing (listed in {MANIFEST})")

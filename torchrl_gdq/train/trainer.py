@@ -158,7 +158,9 @@ class Trainer:
                 config the checkpoint trained with.
             RunFolderError: another process writes to ``run_dir``.
         """
-        state, buffer_dir = load_checkpoint(run_dir, require=STATE_KEYS, need_buffer=True)
+        state, buffer_dir = load_checkpoint(run_dir, require=STATE_KEYS)
+        if buffer_dir is None and state.get("final_eval") is None:  # to train on: none removed
+            load_checkpoint(run_dir, need_buffer=True)
         replay = read_replay(buffer_dir) if buffer_dir is not None else None
         cfg = saved_config(state["config"])
         check_same_config(cfg, Path(run_dir) / "config.yaml")
