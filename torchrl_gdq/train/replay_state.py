@@ -57,11 +57,11 @@ def save_replay(buffer: Any, folder: str | Path) -> None:
     sampler = buffer._sampler
     trees: dict[str, Any] = {}
     if isinstance(sampler, PrioritizedSampler):
-        index = torch.arange(n)
+        index = torch.arange(n, device=sampler.device)  # CUDA trees take CUDA indices
         value, at = sampler._max_priority
         trees = {
-            "sum": torch.as_tensor(sampler._sum_tree[index]).clone(),
-            "min": torch.as_tensor(sampler._min_tree[index]).clone(),
+            "sum": torch.as_tensor(sampler._sum_tree[index]).to("cpu").clone(),
+            "min": torch.as_tensor(sampler._min_tree[index]).to("cpu").clone(),
             "max_priority": _cpu(value),
             "max_priority_index": _cpu(at),
         }
@@ -132,12 +132,16 @@ def restore_replay(buffer: Any, saved: dict[str, Any]) -> None:
     buffer._writer._cursor = writer["cursor"]
     buffer._writer._write_count = writer["write_count"]
     if prioritized and n:
-        index = torch.arange(n)
-        sampler._sum_tree[index] = trees["sum"]
-        sampler._min_tree[index] = trees["min"]
+        index = torch.arange(n, device=sampler.device)
+        sampler._sum_tree[index] = trees["sum"].to(sampler.device)
+        sampler._min_tree[index] = trees["min"].to(sampler.device)
     if prioritized:
-        value, at = trees["max_priority"], trees["max_priority_index"]
+        value, at = (_on(trees[k], sampler.device) for k in ("max_priority", "max_priority_index"))
         sampler._max_priority = None if value is None else (value, at)
+
+
+def _on(x: Any, device: torch.device) -> Any:
+    return x.to(device) if isinstance(x, torch.Tensor) else x
 
 
 def _cpu(x: Any) -> Any:
