@@ -2,7 +2,7 @@
 
 A checkpoint is a folder ``ckpt-<frames>/`` holding ``state.pt`` (tensors, numbers, strings and
 containers of them only, loaded with ``torch.load(weights_only=True)``), optionally ``buffer/``
-(the replay buffer as plain tensors, :mod:`torchrl_gdq.train.replay_state`), and
+(the replay buffer as plain tensors, ``torchrl_gdq.train.replay_state``), and
 ``MANIFEST.json``: the size and SHA-256 of every other file, written last. Saving follows
 SQLite's rules for a durable commit: everything is written under a temporary name, each file
 and folder is fsynced, the folder is renamed into place, and only then is ``latest`` replaced

@@ -69,7 +69,7 @@ class Trainer:
 
     Everything checkable is checked before anything is built or written
     (:func:`~torchrl_gdq.train.config.check_runnable`: device, maps); the run folder is then
-    claimed exclusively (:class:`~torchrl_gdq.train.run_folder.RunFolder`) until :meth:`train`
+    claimed exclusively (``torchrl_gdq.train.run_folder.RunFolder``) until :meth:`train`
     ends or :meth:`close` is called.
 
     Args:
@@ -218,7 +218,7 @@ class Trainer:
         }
 
     def load_state_dict(self, state: dict[str, Any], replay: dict[str, Any] | None) -> None:
-        """Restore :meth:`state_dict` (and the replay buffer :func:`read_replay` read, if saved)."""
+        """Restore :meth:`state_dict` (and the replay buffer ``read_replay`` read, if saved)."""
         self.loss_module.load_state_dict(state["loss_module"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
