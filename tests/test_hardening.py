@@ -314,8 +314,11 @@ def test_a_kill_at_any_step_of_a_save_leaves_a_resumable_run(runs, tmp_path):
         if (killed / "latest").read_text().strip() == CKPT:
             break
     assert (killed / f"{CKPT}.1").is_dir() and (killed / CKPT).is_dir()
+    assert kds.kill_at(lambda: trainer.save("ckpt-0000000999"), 5) == kds.KILLED
+    assert (killed / ".ckpt-0000000999.tmp").is_dir()  # a save killed while writing
     resumed = Trainer.resume(killed)
     assert resumed.train()["frames"] == 512
+    assert not [p.name for p in killed.glob(".*") if p.is_dir()]  # the killed save's left-overs
     state, _ = load_checkpoint(killed)
     assert state["counters"]["frames"] == 512
     with pytest.raises(CheckpointError):

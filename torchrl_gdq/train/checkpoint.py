@@ -149,8 +149,10 @@ def save_checkpoint(
         'ckpt-0000000128.1'
     """
     run_dir = Path(run_dir)
+    for left in [*run_dir.glob(".*.tmp"), *run_dir.glob(".*.trash")]:  # of a killed save
+        if left.is_dir():
+            shutil.rmtree(left, ignore_errors=True)
     tmp = run_dir / f".{name}.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)  # a save killed before its rename
     tmp.mkdir(parents=True)
     torch.save(state, tmp / "state.pt")
     if write_buffer is not None:
