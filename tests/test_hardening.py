@@ -7,6 +7,7 @@ its replay buffer) or ``full`` (the finished run).
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -222,6 +223,18 @@ def test_a_stale_lock_is_taken_over_and_a_foreign_one_is_not(tmp_path):
     (tmp_path / "LOCK").write_text(json.dumps({**lock, "host": "elsewhere"}))
     with pytest.raises(RunFolderError, match="in use by pid .* on host elsewhere"):
         RunFolder.claim(tmp_path, new=True)
+
+
+def test_a_file_system_without_hard_links_still_locks(tmp_path, monkeypatch):
+    def no_links(*args):
+        raise OSError(errno.EPERM, "Operation not permitted")
+
+    monkeypatch.setattr(os, "link", no_links)
+    first = RunFolder.claim(tmp_path, new=True)
+    with pytest.raises(RunFolderError, match=f"in use by pid {os.getpid()}"):
+        RunFolder.claim(tmp_path, new=True)
+    first.release()
+    RunFolder.claim(tmp_path, new=True).release()
 
 
 def test_default_run_names_do_not_collide():

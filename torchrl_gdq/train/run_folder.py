@@ -9,6 +9,7 @@ host is never guessed at.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import secrets
@@ -102,7 +103,7 @@ class RunFolder:
         try:
             for attempt in range(2):
                 try:
-                    os.link(tmp, path / LOCK)
+                    RunFolder._create_exclusive(tmp, path / LOCK)
                     return token
                 except FileExistsError:
                     if attempt or not RunFolder._take_over_stale(path):
@@ -110,6 +111,21 @@ class RunFolder:
         finally:
             tmp.unlink(missing_ok=True)
         raise AssertionError("unreachable")  # pragma: no cover
+
+    @staticmethod
+    def _create_exclusive(tmp: Path, lock: Path) -> None:
+        """``lock`` as a hard link of the complete ``tmp`` (never seen half-written), or, where
+        the file system has no hard links, created with ``O_EXCL`` and written."""
+        try:
+            os.link(tmp, lock)
+        except FileExistsError:
+            raise
+        except OSError as err:
+            if err.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EXDEV):
+                raise
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            with os.fdopen(fd, "w") as f:
+                f.write(tmp.read_text())
 
     @staticmethod
     def _owner(path: Path) -> dict:
