@@ -130,5 +130,6 @@ nav:
       - Published results: results/index.md
       - "Smoke protocol tiny (2-core CPU; not a result)": results/tiny-2core/report.md
   - Design choices and evidence: design-choices.md
+  - Reliability: reliability.md
   - Changelog: changelog.md
   - About these docs: about-docs.md

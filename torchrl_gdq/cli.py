@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import secrets
 import sys
 import time
 from collections.abc import Sequence
@@ -44,8 +45,8 @@ def format_table(rows: dict[str, dict[str, float]], columns: Sequence[str]) -> s
 def _run_name(cfg) -> str:
     if cfg.logging.run_name:
         return cfg.logging.run_name
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    return f"{cfg.algo.name}-{cfg.env.name}-n{cfg.env.n_robots}-s{cfg.seed}-{stamp}"
+    stamp = time.strftime("%Y%m%d-%H%M%S")  # and 24 random bits: two runs never share a name
+    return f"{cfg.algo.name}-{cfg.env.name}-n{cfg.env.n_robots}-s{cfg.seed}-{stamp}-{secrets.token_hex(3)}"
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -69,8 +70,15 @@ def _cmd_resume(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from torchrl_gdq.train import evaluate_checkpoint
-    from torchrl_gdq.train.evaluate import load_policy, reward_note
+    from torchrl_gdq.train import evaluate_checkpoint, load_checkpoint
+    from torchrl_gdq.train.config import ConfigError, config_from_dict
+    from torchrl_gdq.train.evaluate import reward_note
+
+    for flag, value, least in (("--steps", args.steps, 1), ("--num-envs", args.num_envs, 1),
+                               ("--seed", args.seed, 0)):  # fmt: skip
+        if value < least:
+            raise ConfigError(f"eval {flag} {value} is not allowed: expected an integer >= {least}")
+    state, _ = load_checkpoint(args.checkpoint, require=("config", "loss_module"))  # named errors
 
     result = evaluate_checkpoint(
         args.checkpoint,
@@ -85,7 +93,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         velocity_noise=args.velocity_noise,
     )
     print(format_table({args.map: result}, ["success", "reward", "steps", "collision"]))
-    if note := reward_note(load_policy(args.checkpoint)[0]):
+    if note := reward_note(config_from_dict(state["config"])):
         print(note)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
@@ -290,11 +298,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     from torchrl_gdq.envs.maps import MapError
     from torchrl_gdq.train.checkpoint import CheckpointError
     from torchrl_gdq.train.config import ConfigError
+    from torchrl_gdq.train.run_folder import RunFolderError
 
     try:
         return args.func(args)
-    except (ConfigError, CheckpointError, MapError) as err:
-        print(f"torchrl-gdq: error: {err}", file=sys.stderr)
+    except (ConfigError, CheckpointError, MapError, RunFolderError) as err:
+        message = " ".join(str(err).split())  # one line, whatever the message holds
+        print(f"torchrl-gdq: error: {message}", file=sys.stderr)
         return 2
 
 
