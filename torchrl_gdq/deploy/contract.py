@@ -88,7 +88,7 @@ class PolicyContract:
     @classmethod
     def from_env(cls, env: Any, *, core: str = "mlp", window: int = 1, robot: int | None = None):
         """The contract of a policy trained on ``env`` (a ``MultiRobotNavEnv``)."""
-        from torchrl_gdq.envs.navigation import MAX_RANGE, MIN_RANGE
+        from torchrl_gdq.envs.lidar import MAX_RANGE, MIN_RANGE
 
         angles = env.lidar.angles
         return cls(

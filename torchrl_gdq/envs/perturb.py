@@ -23,14 +23,8 @@ from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.envs import Compose, EnvBase, Transform, TransformedEnv
 
-from torchrl_gdq.envs.navigation import (
-    MAX_RANGE,
-    MIN_RANGE,
-    N_RAYS,
-    NestedResetMixin,
-    decode_lidar,
-    encode_lidar,
-)
+from torchrl_gdq.envs.compat import NestedResetMixin
+from torchrl_gdq.envs.lidar import MAX_RANGE, MIN_RANGE, N_RAYS, decode_lidar, encode_lidar
 
 __all__ = [
     "ControlDelay",
