@@ -3,7 +3,8 @@
 One place for: the TensorDict key contract (``docs/keys.md``), input checks that name the
 bad key and the expected shape, the agent network's online/target passes, the n-step TD(0)
 bootstrap ``G + gamma ** n * (1 - terminated) * ...``, PER importance weights and the
-one-per-transition priority written to ``"td_error"``.
+one-per-transition priority written to ``"td_error"``. The module is one concept: what the
+three losses share, so that they differ only in their targets.
 """
 
 from __future__ import annotations

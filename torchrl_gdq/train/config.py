@@ -2,7 +2,8 @@
 
 Every field has a type and, where it matters, a range or a set of choices. Unknown keys, wrong
 types and impossible values are refused with a :class:`ConfigError` naming the key, the value
-and what is allowed.
+and what is allowed. The module is one concept, the config as validated data: its sections,
+presets, ranges, the reading of files and overrides, and the checks made before a run starts.
 
 Example:
     >>> cfg = load_config(overrides=["algo=qmix", "env.n_robots=2", "replay.batch_size=64"])

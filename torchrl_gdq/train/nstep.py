@@ -2,7 +2,7 @@
 
 torchrl's ``MultiStep`` / ``MultiStepTransform`` do not mark a window done when it crosses a
 terminal step, and its value estimators cannot discount per-agent rewards by a per-transition
-horizon (``../shared/TORCHRL-NOTES.md``). This builder does both, vectorised over envs, time
+horizon. This builder does both, vectorised over envs, time
 and robots, with a Python loop over the ``n`` offsets only.
 
 For a window starting at step ``t`` of robot ``i``::
