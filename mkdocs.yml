@@ -117,7 +117,6 @@ nav:
       - envs: api/envs.md
       - envs.particle: api/particle.md
       - train: api/train.md
-      - deploy: api/deploy.md
       - cli: api/cli.md
   - Benchmarks:
       - Overview: benchmarks.md

@@ -251,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"failed: {backend}/{name}: {err}", file=sys.stderr)
                 status = 1
 
-    from torchrl_gdq.bench.contribution import publish_and_check
+    from torchrl_gdq.bench.publish import publish_and_check
     from torchrl_gdq.bench.report import write_report
 
     done = [results / b for b in backends if list((results / b).glob("*/result.json"))]

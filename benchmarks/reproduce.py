@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     os.environ.setdefault("WANDB_MODE", "offline")
 
-    from torchrl_gdq.bench.contribution import publish_and_check
+    from torchrl_gdq.bench.publish import publish_and_check
     from torchrl_gdq.bench.report import write_report
     from torchrl_gdq.bench.sweep import SweepError, load_sweep, plan_runs, run_sweep
 

@@ -150,7 +150,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if not any((Path(r.run_dir) / "result.json").is_file() for r in runs):
         return 1
     try:
-        from torchrl_gdq.bench.contribution import publish_and_check
+        from torchrl_gdq.bench.publish import publish_and_check
         from torchrl_gdq.bench.report import write_report
     except ImportError as err:
         print(f"torchrl-gdq: error: no report: {err}", file=sys.stderr)

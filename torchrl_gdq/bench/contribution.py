@@ -11,8 +11,8 @@ A contribution folder, ``docs/results/<protocol>-<machine>/``, is the unit of co
 - the report made from these alone: ``report.md``, ``marl_eval.json``, ``results.csv``,
   ``summary.csv``, ``poi.csv`` and the PNG plots (``torchrl-gdq report DIR`` remakes them).
 
-:func:`publish` makes one from a finished sweep's results folder, :func:`check_contribution`
-names what makes a folder unfit to publish (a dirty commit, a missing seed or file, a protocol
+:func:`~torchrl_gdq.bench.publish.publish` makes one from a finished sweep's results folder,
+:func:`check_contribution` names what makes a folder unfit to publish (a dirty commit, a missing seed or file, a protocol
 that changed since the runs), and :func:`write_index` lists the folders of ``docs/results``.
 """
 
@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -46,8 +44,6 @@ __all__ = [
     "default_machine",
     "is_contribution",
     "manifest_of",
-    "publish",
-    "publish_and_check",
     "repo_path",
     "write_index",
 ]
@@ -167,56 +163,6 @@ def manifest_of(results_dir: str | Path, machine: str) -> dict[str, Any]:
             "max_wall_time_s": round(max(r["wall_time_s"] for r in results), 1),
         },
     }
-
-
-def publish(
-    results_dir: str | Path, root: str | Path, machine: str | None = None, reps: int = 2000
-) -> Path:
-    """Copy a sweep's raw data into the contribution folder ``root/<protocol>-<machine>``, make
-    its report and refresh ``root/index.md``.
-
-    Copies ``sweep.yaml`` and each finished run's ``result.json`` and ``metrics.csv`` (never a
-    checkpoint) and writes ``manifest.json``; a run folder already there is replaced. Whether
-    the folder is fit to commit is :func:`check_contribution`'s to say.
-
-    Returns:
-        the contribution folder.
-    """
-    results_dir = Path(results_dir)
-    machine = machine or default_machine()
-    if not machine or any(not (c.isalnum() or c in "-_.") for c in machine):
-        raise ContributionError(f"machine label {machine!r}: use letters, digits, '-', '_', '.'")
-    manifest = manifest_of(results_dir, machine)
-    dest = Path(root) / f"{manifest['protocol']}-{machine}"
-    dest.mkdir(parents=True, exist_ok=True)
-    shutil.copy2(results_dir / "sweep.yaml", dest / "sweep.yaml")
-    for name in manifest["runs"]:
-        run = dest / name
-        if run.is_dir():
-            shutil.rmtree(run)
-        run.mkdir()
-        for f in RUN_FILES:
-            if (results_dir / name / f).is_file():
-                shutil.copy2(results_dir / name / f, run / f)
-    (dest / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
-    from torchrl_gdq.bench.report import write_report  # the bench extra (rliable)
-
-    write_report(dest, reps=reps)
-    write_index(root)
-    return dest
-
-
-def publish_and_check(
-    results_dir: str | Path, root: str | Path, machine: str | None = None, reps: int = 2000
-) -> int:
-    """:func:`publish`, then print the folder and what :func:`check_contribution` finds in it
-    (on stderr). Returns 0 when it is fit to commit, else 1 (a command's exit status)."""
-    dest = publish(results_dir, root, machine, reps)
-    problems = check_contribution(dest)
-    print(f"published to {dest}" + ("" if problems else ": fit to commit (git add it)"))
-    for problem in problems:
-        print(f"  not publishable: {problem}", file=sys.stderr)
-    return 1 if problems else 0
 
 
 def check_contribution(folder: str | Path) -> list[str]:
