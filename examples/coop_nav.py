@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 from pathlib import Path
 
 os.environ.setdefault("WANDB_MODE", "offline")
 
 from torchrl_gdq.cli import format_table  # noqa: E402
 from torchrl_gdq.train import Trainer, builders, evaluate, load_config  # noqa: E402
+from torchrl_gdq.train.run_folder import default_run_name  # noqa: E402
 
 DEFAULTS = ["env=coop_nav", "model.activation=relu", "total_frames=100000",
             "exploration.anneal_frames=40000", "eval.interval_frames=0"]  # fmt: skip
@@ -48,8 +48,7 @@ def main() -> None:
     args = parser.parse_args()
     overrides = [*DEFAULTS, f"algo={args.algo}", *(QUICK if args.quick else []), *args.overrides]
     cfg = load_config(overrides=overrides)
-    name = cfg.logging.run_name or f"coop_nav-{cfg.algo.name}-{time.strftime('%H%M%S')}"
-    run_dir = Path(cfg.logging.run_dir) / name
+    run_dir = Path(cfg.logging.run_dir) / default_run_name(cfg)
     print(
         f"Training {cfg.algo.name.upper()} on {cfg.env.backend} simple_spread ({cfg.env.n_robots} "
         f"agents, {cfg.env.num_envs} envs) for {cfg.total_frames} env steps; outputs in {run_dir}"

@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 from pathlib import Path
 
 os.environ.setdefault("WANDB_MODE", "offline")
 
 from torchrl_gdq.cli import format_table  # noqa: E402
 from torchrl_gdq.train import Trainer, builders, evaluate, load_config  # noqa: E402
+from torchrl_gdq.train.run_folder import default_run_name  # noqa: E402
 
 DEFAULTS = ["algo=gdq", "env.n_robots=4", "time_budget_s=180", "total_frames=2000000"]
 # With two cores or more the envs step in a collector process beside the learner: 1.3x the env
@@ -52,8 +52,7 @@ def main() -> None:
     parser.add_argument("overrides", nargs="*", help="key=value config overrides")
     args = parser.parse_args()
     cfg = load_config(overrides=DEFAULTS + (QUICK if args.quick else []) + args.overrides)
-    name = cfg.logging.run_name or f"{cfg.algo.name}-n{cfg.env.n_robots}-{time.strftime('%H%M%S')}"
-    run_dir = Path(cfg.logging.run_dir) / name
+    run_dir = Path(cfg.logging.run_dir) / default_run_name(cfg)
     print(
         f"Training {cfg.algo.name.upper()} with {cfg.env.n_robots} robots for "
         f"{cfg.time_budget_s:.0f} s on {cfg.device}; outputs in {run_dir}"

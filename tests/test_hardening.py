@@ -238,10 +238,10 @@ def test_a_file_system_without_hard_links_still_locks(tmp_path, monkeypatch):
 
 
 def test_default_run_names_do_not_collide():
-    from torchrl_gdq.cli import _run_name
+    from torchrl_gdq.train.run_folder import default_run_name
 
     cfg = load_config()
-    assert len({_run_name(cfg) for _ in range(50)}) == 50
+    assert len({default_run_name(cfg) for _ in range(50)}) == 50
 
 
 def test_a_read_only_run_folder_is_a_named_error(run, capsys, monkeypatch):

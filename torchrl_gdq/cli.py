@@ -19,9 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import secrets
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -42,18 +40,12 @@ def format_table(rows: dict[str, dict[str, float]], columns: Sequence[str]) -> s
     return "\n".join(lines)
 
 
-def _run_name(cfg) -> str:
-    if cfg.logging.run_name:
-        return cfg.logging.run_name
-    stamp = time.strftime("%Y%m%d-%H%M%S")  # and 24 random bits: two runs never share a name
-    return f"{cfg.algo.name}-{cfg.env.name}-n{cfg.env.n_robots}-s{cfg.seed}-{stamp}-{secrets.token_hex(3)}"
-
-
 def _cmd_train(args: argparse.Namespace) -> int:
     from torchrl_gdq.train import Trainer, load_config
+    from torchrl_gdq.train.run_folder import default_run_name
 
     cfg = load_config(args.config, args.overrides)
-    run_dir = Path(cfg.logging.run_dir) / _run_name(cfg)
+    run_dir = Path(cfg.logging.run_dir) / default_run_name(cfg)
     print(f"run folder: {run_dir}")
     summary = Trainer(cfg, run_dir).train()
     _print_summary(summary)

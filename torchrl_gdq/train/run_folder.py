@@ -18,11 +18,29 @@ import time
 import warnings
 from pathlib import Path
 
-__all__ = ["RunFolderError", "RunFolder", "RUN_MARKERS"]
+__all__ = ["RunFolderError", "RunFolder", "RUN_MARKERS", "default_run_name"]
 
 LOCK = "LOCK"
 # files that mean a folder already holds a run
 RUN_MARKERS = ("config.yaml", "latest", "metrics.csv")
+
+
+def default_run_name(cfg) -> str:
+    """``cfg.logging.run_name``, or ``<algo>-<env>-n<robots>-s<seed>-<date>-<time>-<6 hex>``.
+
+    The 24 random bits keep two runs started in the same second apart.
+
+    Examples:
+        >>> from torchrl_gdq.train import load_config
+        >>> default_run_name(load_config(overrides=["logging.run_name=mine"]))
+        'mine'
+        >>> default_run_name(load_config()).startswith("gdq-navigation-n4-s0-")
+        True
+    """
+    if cfg.logging.run_name:
+        return cfg.logging.run_name
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return f"{cfg.algo.name}-{cfg.env.name}-n{cfg.env.n_robots}-s{cfg.seed}-{stamp}-{secrets.token_hex(3)}"
 
 
 class RunFolderError(RuntimeError):
