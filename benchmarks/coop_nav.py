@@ -35,7 +35,8 @@ if TYPE_CHECKING:
 
 HERE = Path(__file__).resolve().parent
 BACKENDS = ("vmas", "pettingzoo")
-ALGOS = ("gdq", "qmix", "vdn", "iql")
+ALGOS = ("gdq_paper", "qmix", "vdn", "iql")  # the paper's estimator: the task's reward is shared
+CHOICES = ("gdq_paper", "gdq", "qmix", "vdn", "iql")
 PROTOCOLS = {b: HERE / "protocols" / f"coop_nav_{b}.yaml" for b in BACKENDS}
 # --quick: a few seconds per run, for both backends (frames_per_batch a multiple of num_envs)
 QUICK = ["total_frames=512", "env.num_envs=2", "frames_per_batch=64", "replay.warmup_frames=128",
@@ -96,8 +97,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("overrides", nargs="*", help="key=value overrides of every run / the sweep")
     p.add_argument("--backend", nargs="+", default=list(BACKENDS), metavar="BACKEND",
                    help="vmas, pettingzoo (alias mpe2) or both (default: vmas pettingzoo)")  # fmt: skip
-    p.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS, metavar="ALGO",
-                   help=f"any of {', '.join(ALGOS)} (default: all)")  # fmt: skip
+    p.add_argument("--algos", nargs="+", default=list(ALGOS), choices=CHOICES, metavar="ALGO",
+                   help=f"any of {', '.join(CHOICES)} (default: {' '.join(ALGOS)})")  # fmt: skip
     p.add_argument("--seeds", nargs="+", type=int, default=None,
                    help="seeds (default 0 1 2 3 4; --quick: 0)")  # fmt: skip
     p.add_argument(
@@ -146,7 +147,7 @@ def _anneal_share(backend: str) -> float:
     """The protocol's ``exploration.anneal_frames / total_frames`` (its resolved config)."""
     from torchrl_gdq.bench.sweep import load_sweep, plan_runs
 
-    (run,) = plan_runs(load_sweep(PROTOCOLS[backend], ["axes.algo=[gdq]", "axes.seed=[0]"]), ".")
+    (run,) = plan_runs(load_sweep(PROTOCOLS[backend], ["axes.algo=[gdq_paper]", "axes.seed=[0]"]), ".")
     cfg = _resolved(run)
     return cfg["exploration"]["anneal_frames"] / cfg["total_frames"]
 

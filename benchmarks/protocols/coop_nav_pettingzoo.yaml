@@ -34,7 +34,7 @@ base:
   eval.num_envs: 2
   eval.gif: false
 axes:
-  algo: [gdq, qmix, vdn, iql]
+  algo: [gdq_paper, qmix, vdn, iql]  # GDQ with the paper's estimator: the reward is shared
   n_robots: [3]
   seed: [0, 1, 2, 3, 4]
 evaluation:
