@@ -28,30 +28,19 @@ RESULT_FILE = "result.json"  # the marker of a finished run
 ERROR_FILE = "error.json"  # the traceback of the last failed attempt
 WORKER_FILE = "worker"  # "<host>:<pid>" of the process running the run, while it runs
 RESULT_FORMAT = 1
-# config entries that may differ between the sweep and a run it continues (paths, display)
+# config sections that may differ between the sweep and a run it continues (paths, display)
 _IGNORED_IN_COMPARISON = ("logging", "threads", "device")
 
 
-def _comparable(cfg_dict: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in cfg_dict.items() if k not in _IGNORED_IN_COMPARISON}
-
-
-def _config_diff(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list[str]:
-    out = []
-    for key in sorted(set(a) | set(b)):
-        va, vb = a.get(key), b.get(key)
-        if isinstance(va, dict) and isinstance(vb, dict):
-            out += _config_diff(va, vb, f"{prefix}{key}.")
-        elif va != vb:
-            out.append(f"{prefix}{key}: {vb!r} in the folder, {va!r} in the sweep")
-    return out
-
-
 def check_same_config(spec: RunSpec, stored: dict[str, Any], what: str) -> None:
-    from torchrl_gdq.train.config import config_from_dict, config_to_dict
+    from torchrl_gdq.train.config import config_changes, config_from_dict
 
-    expected = _comparable(config_to_dict(config_from_dict(spec.config)))
-    diff = _config_diff(expected, _comparable(config_to_dict(config_from_dict(stored))))
+    changes = config_changes(config_from_dict(spec.config), config_from_dict(stored))
+    diff = [
+        f"{key}: {theirs!r} in the folder, {ours!r} in the sweep"
+        for key, (ours, theirs) in changes.items()
+        if key.split(".")[0] not in _IGNORED_IN_COMPARISON
+    ]
     if diff:
         raise SweepError(
             f"run {spec.name}: its {what} was made with another config ("

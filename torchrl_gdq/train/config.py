@@ -33,6 +33,7 @@ __all__ = [
     "ALGO_PRESETS",
     "check_runnable",
     "check_same_config",
+    "config_changes",
     "ENV_PRESETS",
 ]
 
@@ -771,15 +772,28 @@ def check_same_config(cfg: TrainConfig, path: str | Path) -> None:
         edited = config_from_dict(data)
     except ConfigError as err:
         raise ConfigError(f"{path} was edited and is no longer valid: {err}") from None
-    old, new = _flat(config_to_dict(cfg)), _flat(config_to_dict(edited))
-    changed = [k for k in old if old[k] != new.get(k)]
+    changed = config_changes(cfg, edited)
     if changed:
-        diff = "; ".join(f"{k} is {new[k]!r} there, {old[k]!r} in the checkpoint" for k in changed)
+        diff = "; ".join(
+            f"{k} is {new!r} there, {old!r} in the checkpoint" for k, (old, new) in changed.items()
+        )
         raise ConfigError(
             f"{path} was edited after the run was saved: {diff}. resume continues the saved run "
             "as it was: undo the edit (or delete the file, resume writes it again), or start a "
             f"new run with `torchrl-gdq train --config {path} logging.run_name=<another name>`"
         )
+
+
+def config_changes(a: TrainConfig, b: TrainConfig) -> dict[str, tuple[Any, Any]]:
+    """The dotted keys whose values differ between two configs: ``{key: (a's, b's)}``, sorted.
+
+    Examples:
+        >>> config_changes(load_config(), load_config(overrides=["algo.gamma=0.9"]))
+        {'algo.gamma': (0.99, 0.9)}
+    """
+    fa, fb = _flat(config_to_dict(a)), _flat(config_to_dict(b))
+    keys = sorted(set(fa) | set(fb))
+    return {k: (fa.get(k), fb.get(k)) for k in keys if fa.get(k) != fb.get(k)}
 
 
 def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
