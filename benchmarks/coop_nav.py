@@ -147,7 +147,9 @@ def _anneal_share(backend: str) -> float:
     """The protocol's ``exploration.anneal_frames / total_frames`` (its resolved config)."""
     from torchrl_gdq.bench.sweep import load_sweep, plan_runs
 
-    (run,) = plan_runs(load_sweep(PROTOCOLS[backend], ["axes.algo=[gdq_paper]", "axes.seed=[0]"]), ".")
+    (run,) = plan_runs(
+        load_sweep(PROTOCOLS[backend], ["axes.algo=[gdq_paper]", "axes.seed=[0]"]), "."
+    )
     cfg = _resolved(run)
     return cfg["exploration"]["anneal_frames"] / cfg["total_frames"]
 

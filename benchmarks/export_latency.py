@@ -7,7 +7,7 @@ decision is one call on one observation ``[1, N, 35]``: the torch greedy policy
 backends are timed in turns (A B C A B C ...), each turn ``--calls`` calls, and the median
 per call over ``--rounds`` turns is reported.
 
-    python benchmarks/export_latency.py --rounds 15 --calls 200
+    python benchmarks/export_latency.py --rounds 15 --calls 200   # 32 s on a 2-core AMD EPYC
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ the same frame count). After each kill the run folder counts as resumable when `
 names a checkpoint whose every file matches its manifest, and ``Trainer.resume`` followed by
 ``train()`` runs the run to its end. Usage::
 
-    python benchmarks/kill_during_save.py            # the whole matrix, every case resumed
+    python benchmarks/kill_during_save.py            # the whole matrix, every case resumed (~4.5 min on 2 cores)
     python benchmarks/kill_during_save.py --quick    # resumes one case in five (the rest checked)
 """
 

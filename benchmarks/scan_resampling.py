@@ -8,7 +8,7 @@ decisions whose action differs, and the median and 99th percentile ray error, fo
 resampling, a forgotten order reversal, the scanner turned by 0.5 degrees and 1 cm of range
 noise.
 
-    python benchmarks/scan_resampling.py RUN_DIR --steps 200 --num-envs 8
+    python benchmarks/scan_resampling.py RUN_DIR --steps 200 --num-envs 8   # 23 s, 2-core AMD EPYC
 """
 
 from __future__ import annotations
