@@ -6,6 +6,7 @@ import math
 from collections.abc import Sequence
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
@@ -267,56 +268,97 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
         if self.share_params or self.recurrent:
             out = super().forward(observation)
         else:
-            out = self._stacked_forward(self._pre_forward_check(observation))
+            out = self._stacked_forward(self._pre_forward_check(observation), self.params)
+        return self._dueling(out)
+
+    def forward_with(
+        self, params: TensorDictBase, observation: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`forward` under ``params`` (a ``TensorDict.from_module(net)`` copy: the target
+        network, say), without swapping them into the module: how the losses run their online
+        and target passes (swapping costs more than a small layer).
+
+        Examples:
+            >>> from tensordict import TensorDict
+            >>> net = MultiAgentDuelingNet(4, n_agents=2, action_branches=1, action_choices=3)
+            >>> zeros = TensorDict.from_module(net).data.clone().zero_()
+            >>> net.forward_with(zeros, torch.randn(5, 2, 4))[2].abs().sum().item()
+            0.0
+        """
+        if self.share_params or self.recurrent or self.frames > 1:
+            with params.to_module(self, preserve_module_state=False):
+                return self(observation)
+        stacked = params.get("params")
+        return self._dueling(self._stacked_forward(self._pre_forward_check(observation), stacked))
+
+    def _dueling(self, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``[*B, N, 1 + D*K]`` -> ``(V [*B, N, 1], A [*B, N, D, K], Q [*B, N, D, K])``."""
         value, advantage = out.split([1, out.shape[-1] - 1], dim=-1)
         advantage = advantage.unflatten(-1, (self.action_branches, self.action_choices))
         action_value = value.unsqueeze(-1) + advantage - advantage.mean(-1, keepdim=True)
         return value, advantage, action_value
 
-    def _stacked_forward(self, x: torch.Tensor) -> torch.Tensor:
+    def _stacked_forward(self, x: torch.Tensor, p: TensorDictBase) -> torch.Tensor:
         """What ``MultiAgentNetBase``'s ``vmap`` computes, as batched matmuls over the stacked
-        per-agent parameters (a training run at N = 4 makes 1.18x the env steps per second on
-        CPU; ``benchmarks/pipeline_profile.py``, docs/benchmarks.md).
+        per-agent parameters, feature-major: the activations are ``[N, features, M]`` so every
+        layer is ``W @ h`` with ``nn.Linear``'s own ``[out, in]`` weights and the narrow value
+        and advantage heads write ``M``-wide rows, which CPU BLAS runs several times faster
+        than ``M x 5`` outputs (``benchmarks/update_cost.py``, docs/benchmarks.md).
 
-        ``[*B, N, F]`` -> ``[*B, N, 1 + D*K]``.
+        ``[*B, N, F]`` -> ``[*B, N, 1 + D*K]`` (contiguous), under the stacked parameters ``p``.
         """
-        p, net, n = self.params, self._empty_net, self.n_agents
+        net, n = self._empty_net, self.n_agents
         batch = x.shape[:-2]
-        h = x.movedim(-2, 0).reshape(n, -1, x.shape[-1])  # [N, M, F]
+        h = x.reshape(-1, n, x.shape[-1]).permute(1, 2, 0)  # [N, F, M]
         for j, layer in enumerate(net.body):
-            h = _stacked_linear(h, p["body", str(j)]) if isinstance(layer, nn.Linear) else layer(h)
+            if isinstance(layer, nn.Linear):
+                h = _feature_major_linear(h, p["body", str(j)])
+            else:
+                h = _activation(layer, h)
         if net.streams is None:
-            out = _stacked_linear(h, p["head"])
+            out = _feature_major_linear(h, p["head"])
         else:
             for j, layer in enumerate(net.streams):
                 if isinstance(layer, _GroupedLinear):
-                    h = _stacked_grouped(h, p["streams", str(j)], layer.shared_input)
+                    h = _feature_major_grouped(h, p["streams", str(j)], layer.shared_input)
                 else:
-                    h = layer(h)
-            value = _stacked_linear(h[:, :, 0], p["value"])  # [N, M, 1]
-            advantage = _stacked_grouped(h[:, :, 1:], p["advantage"], shared_input=False)
-            out = torch.cat([value, advantage.flatten(-2)], dim=-1)
-        return out.reshape(n, *batch, out.shape[-1]).movedim(0, -2)
+                    h = _activation(layer, h)
+            width = h.shape[1] // (1 + self.action_branches)  # [N, (1 + D) * width, M]
+            value = _feature_major_linear(h[:, :width], p["value"])  # [N, 1, M]
+            advantage = _feature_major_grouped(h[:, width:], p["advantage"], shared_input=False)
+            out = torch.cat([value, advantage], dim=1)  # [N, 1 + D*K, M]
+        return out.permute(2, 0, 1).contiguous().reshape(*batch, n, out.shape[1])
 
 
-def _stacked_linear(x: torch.Tensor, p) -> torch.Tensor:
-    """Per-agent ``nn.Linear``: ``[N, M, in]`` with weight ``[N, out, in]`` -> ``[N, M, out]``."""
-    return torch.baddbmm(p["bias"].unsqueeze(1), x, p["weight"].transpose(1, 2))
+_IN_PLACE = {nn.ReLU: torch.relu_, nn.Tanh: torch.tanh_}
 
 
-def _stacked_grouped(x: torch.Tensor, p, shared_input: bool) -> torch.Tensor:
-    """Per-agent :class:`_GroupedLinear` (weight ``[N, G, in, out]``): ``[N, M, in]`` (shared)
-    or ``[N, M, G, in]`` -> ``[N, M, G, out]``."""
+def _activation(layer: nn.Module, h: torch.Tensor) -> torch.Tensor:
+    """``layer(h)``, in place for ReLU and Tanh: ``h`` is a layer's fresh output that nothing
+    else reads (the matmul's backward does not need it)."""
+    in_place = _IN_PLACE.get(type(layer))
+    return in_place(h) if in_place is not None else layer(h)
+
+
+def _feature_major_linear(h: torch.Tensor, p) -> torch.Tensor:
+    """Per-agent ``nn.Linear`` on ``[N, in, M]`` with weight ``[N, out, in]`` -> ``[N, out, M]``."""
+    return torch.baddbmm(p["bias"].unsqueeze(-1), p["weight"], h)
+
+
+def _feature_major_grouped(h: torch.Tensor, p, shared_input: bool) -> torch.Tensor:
+    """Per-agent :class:`_GroupedLinear` (weight ``[N, G, in, out]``) on ``[N, in, M]`` (shared)
+    or ``[N, G * in, M]`` -> ``[N, G * out, M]``."""
     weight, bias = p["weight"], p["bias"]
     n, g, n_in, n_out = weight.shape
+    m = h.shape[-1]
+    weight = weight.transpose(-1, -2)  # [N, G, out, in]
     if shared_input:
-        flat = weight.permute(0, 2, 1, 3).reshape(n, n_in, g * n_out)
-        out = torch.baddbmm(bias.reshape(n, 1, g * n_out), x, flat)
-        return out.unflatten(-1, (g, n_out))
-    m = x.shape[1]
-    xs = x.permute(0, 2, 1, 3).reshape(n * g, m, n_in)
-    out = torch.baddbmm(bias.reshape(n * g, 1, n_out), xs, weight.reshape(n * g, n_in, n_out))
-    return out.reshape(n, g, m, n_out).permute(0, 2, 1, 3)
+        out = torch.baddbmm(bias.reshape(n, g * n_out, 1), weight.reshape(n, g * n_out, n_in), h)
+        return out
+    out = torch.baddbmm(
+        bias.reshape(n * g, n_out, 1), weight.reshape(n * g, n_out, n_in), h.reshape(n * g, n_in, m)
+    )
+    return out.reshape(n, g * n_out, m)
 
 
 class DuelingQModule(TensorDictModule):

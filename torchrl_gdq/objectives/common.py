@@ -21,6 +21,8 @@ from tensordict.utils import NestedKey, unravel_key
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators, distance_loss
 
+from torchrl_gdq.modules.dueling import DuelingQModule, MultiAgentDuelingNet
+
 LOSS_FUNCTIONS = ("l2", "smooth_l1", "l1")
 PRIORITY_REDUCTIONS = ("mean", "max")
 BRANCH_LOSSES = ("each", "mean")
@@ -262,6 +264,20 @@ class BranchingQLossBase(LossModule):
             if isinstance(key, tuple) and key[0] == "agents":
                 setattr(self.tensor_keys, field.name, (group, *key[1:]))
         self._check_agent_network(agent_network)
+        # DuelingQModule(MultiAgentDuelingNet) with its own keys runs without TensorDict plumbing
+        self._own_network = (
+            isinstance(agent_network, DuelingQModule)
+            and isinstance(agent_network.module, MultiAgentDuelingNet)
+            and [unravel_key(k) for k in agent_network.out_keys]
+            == [
+                unravel_key(k)
+                for k in (
+                    self.tensor_keys.state_value,
+                    self.tensor_keys.advantage,
+                    self.tensor_keys.action_value,
+                )
+            ]
+        )
         self.convert_to_functional(
             agent_network, "agent_network", create_target_params=self.delay_value
         )
@@ -512,14 +528,24 @@ class BranchingQLossBase(LossModule):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(V [*B, N, 1], A [*B, N, D, K], Q [*B, N, D, K])`` of the agent net under ``params``."""
         name, keys, net = type(self).__name__, self.tensor_keys, self.agent_network
-        for key in net.in_keys:
+        inputs = [
             _require(name, tensordict, key, None, "an input of the agent network")
-        td = run_module(net, params, tensordict.select(*net.in_keys))
+            for key in net.in_keys
+        ]
         out = "the agent network's output"
         agent_shape = action.shape[:-1]
-        value = _require(name, td, keys.state_value, (*agent_shape, 1), "[*B, N, 1]", out)
-        advantage = _require(name, td, keys.advantage, None, "[*B, N, D, K]", out)
-        action_value = _require(name, td, keys.action_value, None, "[*B, N, D, K]", out)
+        if self._own_network:  # the package's network: one call, no parameter swap
+            value, advantage, action_value = net.module.forward_with(params["module"], *inputs)
+        else:
+            td = run_module(net, params, tensordict.select(*net.in_keys))
+            value = _require(name, td, keys.state_value, None, "[*B, N, 1]", out)
+            advantage = _require(name, td, keys.advantage, None, "[*B, N, D, K]", out)
+            action_value = _require(name, td, keys.action_value, None, "[*B, N, D, K]", out)
+        if tuple(value.shape) != (*agent_shape, 1):
+            raise ValueError(
+                f"{name}: {keys.state_value!r} in {out} has shape {tuple(value.shape)}; expected "
+                f"[*B, N, 1] = {(*agent_shape, 1)}."
+            )
         if action.shape[-1] == 1 and advantage.ndim == action.ndim:  # categorical: [*B, N, K]
             advantage, action_value = advantage.unsqueeze(-2), action_value.unsqueeze(-2)
         for key, tensor in ((keys.advantage, advantage), (keys.action_value, action_value)):
