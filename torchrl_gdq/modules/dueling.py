@@ -276,7 +276,7 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
     def _stacked_forward(self, x: torch.Tensor) -> torch.Tensor:
         """What ``MultiAgentNetBase``'s ``vmap`` computes, as batched matmuls over the stacked
         per-agent parameters (a training run at N = 4 makes 1.18x the env steps per second on
-        CPU; ``benchmarks/pipeline_profile.py``, docs/benchmarks.md).
+        CPU; ``benchmarks/training_throughput.py``, docs/benchmarks.md).
 
         ``[*B, N, F]`` -> ``[*B, N, 1 + D*K]``.
         """
