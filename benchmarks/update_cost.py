@@ -2,15 +2,27 @@
 
 One step = sample a batch from a real ``TensorDictPrioritizedReplayBuffer``, loss forward,
 backward, ``Adam.step``, ``update_tensordict_priority``. Every algorithm uses the same agent
-network (``MultiAgentDuelingNet``: 35 inputs, 2x64 tanh, D=2 branches of K=5, independent
-parameters per agent) and the same data; the steps are interleaved (A B C ... A B C ...,
-rotating the order) and the medians reported, since the machine is shared.
+network and the same data; the steps are interleaved (A B C ... A B C ..., rotating the order)
+and the medians reported, since the machine is shared. One table per network (``--nets``),
+each ``MultiAgentDuelingNet`` with 35 inputs, D=2 branches of K=5 and independent parameters
+per agent:
 
-    python benchmarks/update_cost.py --quick            # about a minute on 2 busy cores
-    python benchmarks/update_cost.py --threads 2 --agents 8 16
+- ``training``: the navigation default that ``make_qnet`` builds (2x128 ReLU core, one hidden
+  layer of 64 in each V / A stream);
+- ``particle``: the particle tasks' (2x64 tanh core, linear heads).
 
-Cost: about 80 s on 2 cores (25 blocks x 5 steps per algorithm and robot count), about 25 s
-with ``--quick``.
+Beside each step time is its arithmetic floor: the multiply-adds of the step counted from the
+layer shapes (``floor_macs``), times 2 FLOPs, over this machine's matmul rate measured in the
+same run (``MatmulProbe``: the median over the interleaved blocks of 10 ``torch.bmm``
+``[N, 256, 128] x [N, 128, 128]`` at the chosen thread count); ``step / floor`` is how far the
+step is from pure matmul work.
+
+    python benchmarks/update_cost.py --quick            # both networks
+    python benchmarks/update_cost.py --nets particle --threads 2 --agents 8 16
+
+Cost on 2 cores: about 30 s with ``--quick --agents 8`` (both networks); scaled from it, about
+1.5 min with ``--quick`` and 6 min with the defaults (25 blocks x 5 steps per algorithm,
+N = 2, 4, 8 and 16, both networks).
 
 Adam is ``fused=True`` for every algorithm (the per-tensor loop of the default CPU Adam
 penalises the losses with more parameter tensors, here GDQ's estimator). torchrl's
@@ -27,7 +39,6 @@ import argparse
 import json
 import logging
 import os
-import platform
 import statistics
 import time
 import warnings
@@ -35,6 +46,7 @@ import warnings
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from torch import nn
 from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 from torchrl.modules.models.multiagent import QMixer, VDNMixer
 from torchrl.objectives.multiagent import QMixerLoss
@@ -48,9 +60,15 @@ from torchrl_gdq import (
     MultiAgentDuelingNet,
     OthersMeanMixer,
 )
+from torchrl_gdq.bench.sweep import cpu_model
 
 F, D, K, CAPACITY = 35, 2, 5, 4096
 LOCAL = ("agents", "chosen_action_value")
+# MultiAgentDuelingNet keyword arguments of each network
+NETS: dict[str, dict] = {
+    "training": dict(num_cells=(128, 128), activation_class=nn.ReLU, head_cells=(64,)),
+    "particle": dict(num_cells=(64, 64), activation_class=nn.Tanh, head_cells=()),
+}
 
 
 class JointUtility(TensorDictModuleBase):
@@ -93,9 +111,9 @@ def make_data(n_agents: int, state_dim: int, seed: int = 0) -> TensorDict:
     )
 
 
-def agent_net(n_agents: int) -> DuelingQModule:
+def agent_net(n_agents: int, net: str) -> DuelingQModule:
     torch.manual_seed(0)  # identical initial agent networks for every algorithm
-    return DuelingQModule(MultiAgentDuelingNet(F, n_agents, D, K))
+    return DuelingQModule(MultiAgentDuelingNet(F, n_agents, D, K, **NETS[net]))
 
 
 def mixer_module(n_agents: int, mixer: str, state_dim: int) -> TensorDictModule:
@@ -109,21 +127,23 @@ def mixer_module(n_agents: int, mixer: str, state_dim: int) -> TensorDictModule:
     return TensorDictModule(module, in_keys=in_keys, out_keys=["chosen_action_value"])
 
 
-def build(name: str, n_agents: int, state_dim: int):
+def estimator(name: str, n_agents: int) -> nn.Module:
+    """GDQ's estimator of ``name``: the navigation default's or the paper's."""
+    if name == "gdq":  # the navigation default: V_G,i = V_i + w mean_{j != i} V_j + b
+        return OthersMeanMixer(n_agents)
+    # the paper's: an MLP (two layers of 64) over all V_j
+    return GlobalValueMixer(n_agents, per_agent="-joint" not in name)
+
+
+def build(name: str, n_agents: int, state_dim: int, net: str):
     if name.startswith("gdq"):
-        if name == "gdq":  # the navigation default: V_G,i = V_i + w mean_{j != i} V_j + b
-            estimator, fit, branch_loss = OthersMeanMixer(n_agents), "action", "mean"
-        else:  # the paper's: an MLP (two layers of 64) over all V_j
-            per_agent = "-joint" not in name
-            estimator, fit, branch_loss = (
-                GlobalValueMixer(n_agents, per_agent=per_agent),
-                "state",
-                "each",
-            )
+        fit, branch_loss = ("action", "mean") if name == "gdq" else ("state", "each")
         return GDQLoss(
-            agent_net(n_agents),
+            agent_net(n_agents, net),
             TensorDictModule(
-                estimator, in_keys=[("agents", "state_value")], out_keys=["state_value"]
+                estimator(name, n_agents),
+                in_keys=[("agents", "state_value")],
+                out_keys=["state_value"],
             ),
             estimator_fit=fit,
             branch_loss=branch_loss,
@@ -131,10 +151,10 @@ def build(name: str, n_agents: int, state_dim: int):
         )
     if name.startswith("iql"):
         return BranchingDQNLoss(
-            agent_net(n_agents), branch_loss="mean" if name == "iql-mean" else "each"
+            agent_net(n_agents, net), branch_loss="mean" if name == "iql-mean" else "each"
         )
     if name.startswith("torchrl-"):
-        local = TensorDictSequential(agent_net(n_agents), JointUtility())
+        local = TensorDictSequential(agent_net(n_agents, net), JointUtility())
         mixer = mixer_module(n_agents, name.split("-")[1], state_dim)
         loss = QMixerLoss(local, mixer, action_space="categorical")
         loss.set_keys(
@@ -142,25 +162,29 @@ def build(name: str, n_agents: int, state_dim: int):
         )
         loss.make_value_estimator(gamma=0.99)
         return loss
-    return BranchingMixerDQNLoss(agent_net(n_agents), mixer_module(n_agents, name, state_dim))
+    return BranchingMixerDQNLoss(agent_net(n_agents, net), mixer_module(n_agents, name, state_dim))
 
 
-ALGORITHMS = {
-    "gdq": "GDQLoss + OthersMeanMixer, action fit, branches' mean (algo=gdq): 3 agent passes",
-    "gdq_paper": "GDQLoss + GlobalValueMixer(per_agent=True), state fit (algo=gdq_paper): 3 passes",
-    "gdq_paper-joint": "GDQLoss + GlobalValueMixer, one joint V_G: 3 agent passes",
-    "gdq_paper-joint-nodelay": "the same with delay_value=False (no robot target net): 2 passes",
-    "torchrl-vdn": "torchrl QMixerLoss + VDNMixer (no double Q): 2 agent passes",
-    "torchrl-qmix": "torchrl QMixerLoss + QMixer (no double Q): 2 agent passes",
-    "iql": "BranchingDQNLoss, independent double DQN, every branch fitted: 3 agent passes",
-    "iql-mean": "BranchingDQNLoss(branch_loss='mean'): 3 agent passes",
-    "vdn": "BranchingMixerDQNLoss + VDNMixer (double Q, per-robot masking): 3 agent passes",
-    "qmix": "BranchingMixerDQNLoss + QMixer (double Q, per-robot masking): 3 agent passes",
+# what each algorithm runs, and its agent-net forward passes per step: online at s (with
+# gradient) and target at s', plus online at s' for the double-Q argmax
+ALGORITHMS: dict[str, tuple[str, int]] = {
+    "gdq": ("GDQLoss + OthersMeanMixer, action fit, branches' mean (algo=gdq)", 3),
+    "gdq_paper": ("GDQLoss + GlobalValueMixer(per_agent=True), state fit (algo=gdq_paper)", 3),
+    "gdq_paper-joint": ("GDQLoss + GlobalValueMixer, one joint V_G", 3),
+    "gdq_paper-joint-nodelay": ("the same with delay_value=False (no robot target net)", 2),
+    "torchrl-vdn": ("torchrl QMixerLoss + VDNMixer (no double Q)", 2),
+    "torchrl-qmix": ("torchrl QMixerLoss + QMixer (no double Q)", 2),
+    "iql": ("BranchingDQNLoss, independent double DQN, every branch fitted", 3),
+    "iql-mean": ("BranchingDQNLoss(branch_loss='mean')", 3),
+    "vdn": ("BranchingMixerDQNLoss + VDNMixer (double Q, per-robot masking)", 3),
+    "qmix": ("BranchingMixerDQNLoss + QMixer (double Q, per-robot masking)", 3),
 }
 # (numerator, denominator) of the ratio columns
 RATIOS = [
     ("gdq", "iql-mean"),
+    ("gdq", "torchrl-vdn"),
     ("gdq_paper", "iql"),
+    ("gdq_paper", "torchrl-vdn"),
     ("gdq_paper-joint", "torchrl-vdn"),
     ("gdq_paper-joint", "torchrl-qmix"),
     ("gdq_paper-joint-nodelay", "torchrl-vdn"),
@@ -170,11 +194,68 @@ RATIOS = [
 ]
 
 
+def agent_layer_macs(net: str) -> list[int]:
+    """Multiply-adds per agent row of each layer of ``NETS[net]``, the first layer first."""
+    kw = NETS[net]
+    macs, width = [], F
+    for cells in kw["num_cells"]:
+        macs.append(width * cells)
+        width = cells
+    if not kw["head_cells"]:
+        return [*macs, width * (1 + D * K)]  # V and the D advantage heads in one layer
+    for cells in kw["head_cells"]:  # 1 + D streams, each its own hidden layers
+        macs.append((1 + D) * width * cells)
+        width = cells
+    return [*macs, width * 1, D * width * K]  # the value and the advantage outputs
+
+
+def mixer_macs(name: str, n_agents: int, state_dim: int) -> int:
+    """Multiply-adds per batch row of one forward pass of the algorithm's mixer or estimator:
+    its linear layers, and for QMIX its hypernetworks and the two mixing ``bmm``."""
+    if name.startswith("gdq"):
+        module = estimator(name, n_agents)
+    elif name.endswith("qmix"):
+        module = mixer_module(n_agents, "qmix", state_dim).module
+    else:
+        return 0  # IQL has none; VDN sums
+    linear = sum(
+        m.in_features * m.out_features for m in module.modules() if isinstance(m, nn.Linear)
+    )
+    mixing = (n_agents + 1) * module.embed_dim if isinstance(module, QMixer) else 0
+    return linear + mixing
+
+
+def floor_macs(name: str, net: str, n_agents: int, batch: int, state_dim: int) -> int:
+    """Multiply-adds of one step of ``name``: ``passes`` agent-net forwards over ``batch x N``
+    rows, the backward of the one with gradient (weight gradients of every layer, input
+    gradients of every layer but the first), and the mixer's forwards at s and s' with a
+    backward counted as twice its forward."""
+    layers = agent_layer_macs(net)
+    passes = ALGORITHMS[name][1]
+    agent = batch * n_agents * (passes * sum(layers) + 2 * sum(layers) - layers[0])
+    return agent + 4 * batch * mixer_macs(name, n_agents, state_dim)
+
+
+class MatmulProbe:
+    """``calls`` of ``torch.bmm`` ``[N, 256, 128] x [N, 128, 128]``: the rate the floors use,
+    timed in the same interleaved blocks as the steps."""
+
+    def __init__(self, n_agents: int, calls: int = 10):
+        self.a, self.b = torch.randn(n_agents, 256, 128), torch.randn(n_agents, 128, 128)
+        self.out = torch.empty(n_agents, 256, 128)
+        self.calls = calls
+        self.flops = 2 * calls * n_agents * 256 * 128 * 128
+
+    def step(self) -> None:
+        for _ in range(self.calls):
+            torch.bmm(self.a, self.b, out=self.out)
+
+
 class Runner:
     """One algorithm: its loss, optimiser and prioritized buffer (filled with the same data)."""
 
-    def __init__(self, name: str, n_agents: int, batch: int, data: TensorDict):
-        self.loss = build(name, n_agents, data["state"].shape[-1])
+    def __init__(self, name: str, net: str, n_agents: int, batch: int, data: TensorDict):
+        self.loss = build(name, n_agents, data["state"].shape[-1], net)
         self.optim = torch.optim.Adam(self.loss.parameters(), lr=1e-3, fused=True)
         self.rb = TensorDictPrioritizedReplayBuffer(
             alpha=0.6, beta=0.4, storage=LazyTensorStorage(CAPACITY), batch_size=batch
@@ -191,9 +272,13 @@ class Runner:
         self.rb.update_tensordict_priority(sample)
 
 
-def measure(n_agents: int, batch: int, reps: int, block: int, warmup: int) -> dict[str, float]:
+def measure(
+    net: str, n_agents: int, batch: int, reps: int, block: int, warmup: int
+) -> tuple[dict[str, float], float]:
+    """Median ms per step of every algorithm, and the matmul rate (FLOP/s) of the same blocks."""
     data = make_data(n_agents, state_dim=40 * n_agents)
-    runners = {name: Runner(name, n_agents, batch, data) for name in ALGORITHMS}
+    runners: dict = {name: Runner(name, net, n_agents, batch, data) for name in ALGORITHMS}
+    runners["bmm"] = probe = MatmulProbe(n_agents)
     for runner in runners.values():
         for _ in range(warmup):
             runner.step()
@@ -206,16 +291,20 @@ def measure(n_agents: int, batch: int, reps: int, block: int, warmup: int) -> di
             for _ in range(block):
                 runners[name].step()
             times[name].append((time.perf_counter() - start) / block)
-    return {name: 1e3 * statistics.median(t) for name, t in times.items()}
+    ms = {name: 1e3 * statistics.median(t) for name, t in times.items()}
+    return ms, probe.flops / (ms.pop("bmm") / 1e3)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="fewer repetitions (about a minute)")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--quick", action="store_true", help="9 blocks x 3 steps, not 25 x 5")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (1 or 2)")
     parser.add_argument("--agents", type=int, nargs="+", default=[2, 4, 8, 16])
+    parser.add_argument("--nets", nargs="+", choices=list(NETS), default=list(NETS))
     parser.add_argument("--batch", type=int, default=256)
-    parser.add_argument("--json", help="also write the medians (ms) to this JSON file")
+    parser.add_argument("--json", help="also write the medians, floors and rates to this file")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore", message="No target network updater")
@@ -223,33 +312,40 @@ def main() -> None:
     reps, block, warmup = (9, 3, 3) if args.quick else (25, 5, 10)
 
     print(
-        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
-        f"{os.getloadavg()[0]:.2f}; torch {torch.__version__}, threads={torch.get_num_threads()}, "
-        f"batch={args.batch}, Adam(fused=True); {reps} interleaved blocks of {block} steps per "
-        "algorithm; medians in ms/step"
+        f"{cpu_model()}, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}; "
+        f"torch {torch.__version__}, threads={torch.get_num_threads()}, batch={args.batch}, "
+        f"Adam(fused=True); {reps} interleaved blocks of {block} steps per algorithm; medians"
     )
-    for name, label in ALGORITHMS.items():
-        print(f"  {name}: {label}")
-    header = "| N | " + " | ".join([*ALGORITHMS, *(f"{a} / {b}" for a, b in RATIOS)]) + " |"
-    print(header)
-    print("|" + "---|" * (header.count("|") - 1))
-    results = {}
-    for n in args.agents:
-        ms = measure(n, args.batch, reps, block, warmup)
-        results[n] = ms
-        ratios = [ms[a] / ms[b] for a, b in RATIOS]
+    for name, (label, passes) in ALGORITHMS.items():
+        print(f"  {name}: {label}: {passes} agent passes")
+    results: dict[str, dict[int, dict]] = {}
+    for net in (n for n in NETS if n in args.nets):
+        kw = NETS[net]
         print(
-            f"| {n} | "
-            + " | ".join(f"{ms[a]:.2f}" for a in ALGORITHMS)
-            + " | "
-            + " | ".join(f"{r:.2f}x" for r in ratios)
-            + " |",
-            flush=True,
+            f"\n## {net} network: {F} inputs, core {'x'.join(map(str, kw['num_cells']))} "
+            f"{kw['activation_class'].__name__}, streams {list(kw['head_cells']) or 'linear'}\n"
+            "each algorithm: ms/step (arithmetic floor in ms, step / floor); bmm GFLOP/s: the "
+            "rate the floors use\n"
         )
-    print(f"load average at the end: {os.getloadavg()[0]:.2f}")
+        header = "| N | bmm GFLOP/s | " + " | ".join(
+            [*ALGORITHMS, *(f"{a} / {b}" for a, b in RATIOS)]
+        )
+        print(header + " |")
+        print("|" + "---|" * (header.count("|")))
+        results[net] = {}
+        for n in args.agents:
+            ms, rate = measure(net, n, args.batch, reps, block, warmup)
+            floor = {
+                a: 1e3 * 2 * floor_macs(a, net, n, args.batch, 40 * n) / rate for a in ALGORITHMS
+            }
+            results[net][n] = {"ms": ms, "floor_ms": floor, "bmm_flops_per_s": rate}
+            cells = [f"{ms[a]:.2f} ({floor[a]:.2f}, {ms[a] / floor[a]:.1f}x)" for a in ALGORITHMS]
+            ratios = [f"{ms[a] / ms[b]:.2f}x" for a, b in RATIOS]
+            print(f"| {n} | {rate / 1e9:.1f} | " + " | ".join(cells + ratios) + " |", flush=True)
+    print(f"\nload average at the end: {os.getloadavg()[0]:.2f}")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"threads": args.threads, "batch": args.batch, "ms": results}, f, indent=1)
+            json.dump({"threads": args.threads, "batch": args.batch, "nets": results}, f, indent=1)
 
 
 if __name__ == "__main__":
