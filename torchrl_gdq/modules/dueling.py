@@ -318,14 +318,17 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
         if net.streams is None:
             out = _feature_major_linear(h, p["head"])
         else:
+            # the value stream [N, width, M] and the D advantage streams [N, D * width, M] are
+            # kept apart, so that no layer's output is sliced (a slice's gradient is a zeroed
+            # copy of the whole) and the advantage streams stay contiguous for their heads
+            v = a = h
             for j, layer in enumerate(net.streams):
                 if isinstance(layer, _GroupedLinear):
-                    h = _feature_major_grouped(h, p["streams", str(j)], layer.shared_input)
-                else:
-                    h = _activation(layer, h)
-            width = h.shape[1] // (1 + self.action_branches)  # [N, (1 + D) * width, M]
-            value = _feature_major_linear(h[:, :width], p["value"])  # [N, 1, M]
-            advantage = _feature_major_grouped(h[:, width:], p["advantage"], shared_input=False)
+                    v, a = _feature_major_streams(v, a, p["streams", str(j)], layer.shared_input)
+                else:  # after a stream layer: v and a are two fresh tensors
+                    v, a = _activation(layer, v), _activation(layer, a)
+            value = _feature_major_linear(v, p["value"])  # [N, 1, M]
+            advantage = _feature_major_grouped(a, p["advantage"], shared_input=False)
             out = torch.cat([value, advantage], dim=1)  # [N, 1 + D*K, M]
         return out.permute(2, 0, 1).contiguous().reshape(*batch, n, out.shape[1])
 
@@ -359,6 +362,19 @@ def _feature_major_grouped(h: torch.Tensor, p, shared_input: bool) -> torch.Tens
         bias.reshape(n * g, n_out, 1), weight.reshape(n * g, n_out, n_in), h.reshape(n * g, n_in, m)
     )
     return out.reshape(n, g * n_out, m)
+
+
+def _feature_major_streams(
+    v: torch.Tensor, a: torch.Tensor, p, shared_input: bool
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One stream layer (:class:`_GroupedLinear` of ``1 + D`` groups, weight
+    ``[N, 1 + D, in, out]``): group 0 on the value stream ``v`` ``[N, in, M]``, groups ``1..D``
+    on the advantage streams ``a`` (``[N, in, M]`` shared or ``[N, D * in, M]``) ->
+    ``([N, out, M], [N, D * out, M])``."""
+    weight, bias = p["weight"], p["bias"]
+    value = torch.baddbmm(bias[:, 0].unsqueeze(-1), weight[:, 0].transpose(-1, -2), v)
+    advantage = {"weight": weight[:, 1:], "bias": bias[:, 1:]}
+    return value, _feature_major_grouped(a, advantage, shared_input)
 
 
 class DuelingQModule(TensorDictModule):
