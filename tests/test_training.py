@@ -262,3 +262,20 @@ def test_lr_schedule_follows_the_time_budget(tmp_path, schedule, expected):
     trainer.scheduler.step()
     end = 1.0 if schedule == "constant" else cfg.optim.lr_end_factor
     assert trainer.optimizer.param_groups[0]["lr"] == pytest.approx(cfg.optim.lr * end)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+@pytest.mark.parametrize("algo", ["gdq", "qmix"])
+def test_whole_loop_on_cuda(tmp_path, algo):
+    """``device=cuda``: the env, the replay storage, the networks and the losses live on the GPU,
+    the loop trains, and the run resumes there."""
+    cfg = _cfg(*NAV, f"algo={algo}", "device=cuda", "checkpoint.interval_frames=256")
+    trainer = Trainer(cfg, tmp_path)
+    out = trainer.train()
+    assert out["frames"] == 512 and trainer.updates == 2 * 6
+    assert all(p.device.type == "cuda" for p in trainer.loss_module.parameters())
+    assert trainer.buffer[:4]["agents", "observation"].device.type == "cuda"
+    assert math.isfinite(trainer.history[-1]["loss/loss"])
+    resumed = Trainer.resume(tmp_path)
+    assert resumed.frames == 512 and next(resumed.qnet.parameters()).device.type == "cuda"
+    resumed.close()
