@@ -218,6 +218,12 @@ def test_collector_process_trains(tmp_path):
         not torch.equal(a, b) for a, b in zip(trainer.qnet.parameters(), before, strict=True)
     )
     assert (tmp_path / "latest").is_file()
+    # a resume starts new episodes: no n-step window may join steps of the old ones to them
+    assert trainer.nstep._pending is not None
+    resumed = Trainer.resume(tmp_path)
+    assert resumed.nstep._pending is None and resumed.frames == trainer.frames
+    assert len(resumed.buffer) == len(trainer.buffer)
+    resumed.close()
 
 
 def test_old_checkpoints_are_pruned(tmp_path):

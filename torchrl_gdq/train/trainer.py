@@ -197,8 +197,9 @@ class Trainer:
     def state_dict(self) -> dict[str, Any]:
         """Everything a bit-for-bit resume needs (tensors, numbers, strings: ``weights_only``).
 
-        With a collector process the envs live there: their state is not saved, and a resumed
-        run starts new episodes."""
+        With a collector process the envs live there: their state is not saved, a resumed run
+        starts new episodes, and the last ``n - 1`` steps of each env, whose n-step windows
+        would need the old episodes, are dropped (everything else resumes as saved)."""
         if self.asynchronous:
             env_state, carrier = {}, {}
         else:
@@ -241,11 +242,14 @@ class Trainer:
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         self.explorer.load_state_dict(state["explorer"])
-        if state["carrier"] and not self.asynchronous:
+        envs_restored = bool(state["carrier"]) and not self.asynchronous
+        if envs_restored:
             self.env.load_state_dict(state["env"])
             carrier = TensorDict.from_dict(state["carrier"], batch_size=self.env.batch_size)
             self.collector._carrier.update(carrier.to(self.collector._carrier.device))
-        self.nstep.load_state_dict(state["nstep"])
+            self.nstep.load_state_dict(state["nstep"])
+        else:  # new episodes: the steps waiting for their window belong to no env any more
+            self.nstep.reset()
         self.metrics.load_state_dict(state["metrics"])
         c = state["counters"]
         self.frames, self.updates, self.train_time = c["frames"], c["updates"], c["train_time"]
