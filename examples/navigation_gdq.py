@@ -28,7 +28,7 @@ from torchrl_gdq.train import Trainer, builders, evaluate, load_config  # noqa: 
 from torchrl_gdq.train.run_folder import default_run_name  # noqa: E402
 
 DEFAULTS = ["algo=gdq", "env.n_robots=4", "time_budget_s=180", "total_frames=2000000"]
-# With two cores or more the envs step in a collector process beside the learner: 1.3x the env
+# With two cores or more the envs step in a collector process beside the learner: 1.47x the env
 # steps per second at N = 4 (benchmarks/training_throughput.py --collector-ab); the run is then
 # not bit-for-bit reproducible (collector_processes=0 is).
 DEFAULTS += ["collector_processes=1"] if (os.cpu_count() or 1) >= 2 else []
