@@ -18,6 +18,7 @@ os.environ.setdefault("WANDB_MODE", "offline")
 
 from torchrl_gdq.cli import format_table  # noqa: E402
 from torchrl_gdq.train import Trainer, load_config  # noqa: E402
+from torchrl_gdq.train.run_folder import default_run_name  # noqa: E402
 
 parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
 parser.add_argument("--quick", action="store_true", help="a tiny run that only checks the script")
@@ -56,16 +57,8 @@ COLUMNS = ["success", "collision", "reward", "steps", "epochs"]
 results: dict[str, dict[str, list[float]]] = {}
 for algo in ("gdq", "qmix"):
     for seed in args.seeds:
-        run = f"{algo}-n{args.robots}-s{seed}"
-        cfg = load_config(
-            overrides=[
-                *COMMON,
-                f"algo={algo}",
-                f"seed={seed}",
-                f"logging.run_name={run}",
-                *args.overrides,
-            ]
-        )
+        cfg = load_config(overrides=[*COMMON, f"algo={algo}", f"seed={seed}", *args.overrides])
+        run = default_run_name(cfg)  # a new folder each time: the example can be run again
         print(f"training {run} ...", flush=True)
         summary = Trainer(cfg, Path(args.out) / run).train()
         for split in ("train", "eval"):

@@ -16,6 +16,7 @@ os.environ.setdefault("WANDB_MODE", "offline")
 from torchrl_gdq.cli import format_table  # noqa: E402
 from torchrl_gdq.envs import Map, MapError, MultiRobotNavEnv, render_env, save_png  # noqa: E402
 from torchrl_gdq.train import Trainer, evaluate_checkpoint, load_config  # noqa: E402
+from torchrl_gdq.train.run_folder import default_run_name  # noqa: E402
 
 # A 4 m x 3 m room split by a wall with a 0.8 m door, a box and a pillar on either side.
 # Lengths in metres, angles in degrees; the format is the docstring of torchrl_gdq.envs.maps.
@@ -75,7 +76,6 @@ overrides = [
     "env.num_envs=8",
     "logging.progress=false",
     f"logging.run_dir={out}",
-    "logging.run_name=run",
     "eval.interval_frames=0",
     "eval.gif=false",
 ]
@@ -94,7 +94,8 @@ if args.quick:
 else:
     overrides += ["time_budget_s=60", "total_frames=1000000", "eval.steps=600"]
 cfg = load_config(overrides=overrides)
-summary = Trainer(cfg, out / "run").train()
+run_dir = out / default_run_name(cfg)  # a new folder each time: the example can be run again
+summary = Trainer(cfg, run_dir).train()
 print(
     format_table(
         {"training (last 100 epochs)": summary["train"], "greedy eval": summary["eval"]},
@@ -105,5 +106,5 @@ print(
 # 6. Evaluate the saved run greedily, on the new map and on the built-in unseen map.
 for name in (str(map_file), "test"):
     steps, num_envs = (50, 2) if args.quick else (600, 8)
-    result = evaluate_checkpoint(out / "run", map=name, steps=steps, num_envs=num_envs)
+    result = evaluate_checkpoint(run_dir, map=name, steps=steps, num_envs=num_envs)
     print(format_table({Path(name).stem: result}, ["success", "collision", "reward", "steps"]))

@@ -197,6 +197,22 @@ def test_tutorial_runs_in_short_mode(script, tmp_path):
     assert expected in result.stdout, result.stdout[-3000:]
 
 
+@pytest.mark.parametrize("script", ["custom_map.py", "compare_qmix.py"])
+def test_tutorial_runs_twice_into_one_output_folder(script, tmp_path):
+    """A second run with the same ``--out`` trains into a new run folder instead of being
+    refused because the first one holds a run."""
+    args, expected = TUTORIALS[script]
+    cmd = [sys.executable, str(ROOT / "examples" / script), "--quick"]
+    cmd += [a.format(tmp=tmp_path) for a in args]
+    for _ in range(2):
+        result = subprocess.run(
+            cmd, cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=60
+        )
+        assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    runs = [p for p in tmp_path.iterdir() if (p / "config.yaml").is_file()]
+    assert len(runs) == 2 if script == "custom_map.py" else len(runs) == 4, runs
+
+
 def test_every_tutorial_has_a_page_that_includes_it():
     pages = "".join(p.read_text() for p in (ROOT / "docs" / "tutorials").glob("*.md"))
     for script in TUTORIALS:
