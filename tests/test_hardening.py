@@ -157,6 +157,10 @@ def test_a_state_without_a_key_is_named(run, capsys):
     _resume_fails(run, capsys, "has no ['config']")
     assert cli_main(["eval", str(run), "--steps", "10"]) == 2
     assert "has no ['config']" in capsys.readouterr().err
+    from torchrl_gdq.train import evaluate_checkpoint  # from Python: the same named error
+
+    with pytest.raises(CheckpointError, match=r"has no \['config'\]"):
+        evaluate_checkpoint(run, steps=10)
 
 
 def test_a_checkpoint_holds_only_the_filled_rows_of_the_buffer(runs):

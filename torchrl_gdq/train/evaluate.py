@@ -104,7 +104,7 @@ def load_trained(checkpoint: str | Path, device: str | None = None):
     from torchrl_gdq.train.checkpoint import load_checkpoint
     from torchrl_gdq.train.config import config_from_dict
 
-    state, _ = load_checkpoint(checkpoint)
+    state, _ = load_checkpoint(checkpoint, require=("config", "loss_module"))  # named errors
     cfg = config_from_dict(state["config"], [f"device={device}"] if device else [])
     env = builders.make_env(cfg, train=False)
     qnet = builders.make_qnet(cfg, env)
