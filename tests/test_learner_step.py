@@ -88,3 +88,19 @@ def test_forward_with_uses_the_given_parameters_not_the_modules():
         net(obs), net.forward_with(TensorDict.from_module(net), obs), strict=True
     ):
         torch.testing.assert_close(own, given)
+
+
+def test_keys_moved_by_set_keys_leave_the_fast_path():
+    """After ``set_keys`` points the loss at keys the network does not write, the loss no
+    longer reads the network's outputs directly: it looks for the keys and names the missing
+    one, as with any other network."""
+    cfg = load_config(overrides=["algo=iql", "env.n_robots=2", "env.num_envs=2"])
+    env = builders.make_env(cfg)
+    loss, _ = builders.make_loss(cfg, builders.make_qnet(cfg, env), env)
+    assert loss._own_network
+    loss.set_keys(state_value=("agents", "v"))
+    assert not loss._own_network
+    with pytest.raises(KeyError, match="'v'"):
+        loss(_batch(cfg, env, batch=4))
+    loss.set_keys(state_value=("agents", "state_value"))
+    assert loss._own_network

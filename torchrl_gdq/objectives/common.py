@@ -264,23 +264,10 @@ class BranchingQLossBase(LossModule):
             if isinstance(key, tuple) and key[0] == "agents":
                 setattr(self.tensor_keys, field.name, (group, *key[1:]))
         self._check_agent_network(agent_network)
-        # DuelingQModule(MultiAgentDuelingNet) with its own keys runs without TensorDict plumbing
-        self._own_network = (
-            isinstance(agent_network, DuelingQModule)
-            and isinstance(agent_network.module, MultiAgentDuelingNet)
-            and [unravel_key(k) for k in agent_network.out_keys]
-            == [
-                unravel_key(k)
-                for k in (
-                    self.tensor_keys.state_value,
-                    self.tensor_keys.advantage,
-                    self.tensor_keys.action_value,
-                )
-            ]
-        )
         self.convert_to_functional(
             agent_network, "agent_network", create_target_params=self.delay_value
         )
+        self._own_network = self._runs_own_network()
 
     def _check_agent_network(self, agent_network: TensorDictModule) -> None:
         """A dueling network: its ``out_keys`` hold the state value and the advantage."""
@@ -311,7 +298,20 @@ class BranchingQLossBase(LossModule):
         return gamma
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass  # no value estimator object: the TD(0) target is computed in forward
+        # no value estimator object (the TD(0) target is computed in forward); set_keys may
+        # have moved the network's keys away from its outputs: check the fast path again
+        self._own_network = self._runs_own_network()
+
+    def _runs_own_network(self) -> bool:
+        """Whether the agent network is ``DuelingQModule(MultiAgentDuelingNet)`` writing the keys
+        the loss reads: then it runs through ``forward_with``, without TensorDict plumbing."""
+        net, keys = self.__dict__.get("agent_network"), self.tensor_keys  # None while building
+        return (
+            isinstance(net, DuelingQModule)
+            and isinstance(net.module, MultiAgentDuelingNet)
+            and [unravel_key(k) for k in net.out_keys]
+            == [unravel_key(k) for k in (keys.state_value, keys.advantage, keys.action_value)]
+        )
 
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
         """Only ``ValueEstimators.TD0`` (the n-step data already hold the returns); sets ``gamma``."""
