@@ -311,10 +311,11 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
         batch = x.shape[:-2]
         h = x.reshape(-1, n, x.shape[-1]).permute(1, 2, 0)  # [N, F, M]
         for j, layer in enumerate(net.body):
-            if isinstance(layer, nn.Linear):
-                h = _feature_major_linear(h, p["body", str(j)])
-            else:
-                h = _activation(layer, h)
+            h = (
+                _feature_major_linear(h, p["body", str(j)])
+                if isinstance(layer, nn.Linear)
+                else layer(h)
+            )
         if net.streams is None:
             out = _feature_major_linear(h, p["head"])
         else:
@@ -325,22 +326,12 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
             for j, layer in enumerate(net.streams):
                 if isinstance(layer, _GroupedLinear):
                     v, a = _feature_major_streams(v, a, p["streams", str(j)], layer.shared_input)
-                else:  # after a stream layer: v and a are two fresh tensors
-                    v, a = _activation(layer, v), _activation(layer, a)
+                else:
+                    v, a = layer(v), layer(a)
             value = _feature_major_linear(v, p["value"])  # [N, 1, M]
             advantage = _feature_major_grouped(a, p["advantage"], shared_input=False)
             out = torch.cat([value, advantage], dim=1)  # [N, 1 + D*K, M]
         return out.permute(2, 0, 1).contiguous().reshape(*batch, n, out.shape[1])
-
-
-_IN_PLACE = {nn.ReLU: torch.relu_, nn.Tanh: torch.tanh_}
-
-
-def _activation(layer: nn.Module, h: torch.Tensor) -> torch.Tensor:
-    """``layer(h)``, in place for ReLU and Tanh: ``h`` is a layer's fresh output that nothing
-    else reads (the matmul's backward does not need it)."""
-    in_place = _IN_PLACE.get(type(layer))
-    return in_place(h) if in_place is not None else layer(h)
 
 
 def _feature_major_linear(h: torch.Tensor, p) -> torch.Tensor:
@@ -356,8 +347,7 @@ def _feature_major_grouped(h: torch.Tensor, p, shared_input: bool) -> torch.Tens
     m = h.shape[-1]
     weight = weight.transpose(-1, -2)  # [N, G, out, in]
     if shared_input:
-        out = torch.baddbmm(bias.reshape(n, g * n_out, 1), weight.reshape(n, g * n_out, n_in), h)
-        return out
+        return torch.baddbmm(bias.reshape(n, g * n_out, 1), weight.reshape(n, g * n_out, n_in), h)
     out = torch.baddbmm(
         bias.reshape(n * g, n_out, 1), weight.reshape(n * g, n_out, n_in), h.reshape(n * g, n_in, m)
     )
