@@ -276,7 +276,7 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """:meth:`forward` under ``params`` (a ``TensorDict.from_module(net)`` copy: the target
         network, say), without swapping them into the module: how the losses run their online
-        and target passes (swapping costs more than a small layer).
+        and target passes.
 
         Examples:
             >>> from tensordict import TensorDict
@@ -302,8 +302,8 @@ class MultiAgentDuelingNet(MultiAgentNetBase):
         """What ``MultiAgentNetBase``'s ``vmap`` computes, as batched matmuls over the stacked
         per-agent parameters, feature-major: the activations are ``[N, features, M]`` so every
         layer is ``W @ h`` with ``nn.Linear``'s own ``[out, in]`` weights and the narrow value
-        and advantage heads write ``M``-wide rows, which CPU BLAS runs several times faster
-        than ``M x 5`` outputs (``benchmarks/update_cost.py``, docs/benchmarks.md).
+        and advantage heads write ``M``-wide rows, which CPU BLAS runs faster than ``M x 5``
+        outputs (a step's cost against its arithmetic floor: ``benchmarks/update_cost.py``).
 
         ``[*B, N, F]`` -> ``[*B, N, 1 + D*K]`` (contiguous), under the stacked parameters ``p``.
         """
