@@ -1,18 +1,19 @@
 """Reproduce the paper's navigation results: the sweep, then the report (Table I and curves).
 
-    python benchmarks/reproduce.py quick                  # < 1 h on 2 cores (18 runs x 270 s)
+    python benchmarks/reproduce.py defaults --dry-run     # the runs, what is done, the stated cost
+    python benchmarks/reproduce.py defaults               # 75 runs of 300k-600k frames (~8 h on 2 cores)
+    python benchmarks/reproduce.py defaults --publish docs/results  # docs/results/paper_defaults-<machine>
     python benchmarks/reproduce.py full                   # 120 runs of 500k frames (days on 2 cores)
     python benchmarks/reproduce.py full --ray-address auto --workers 64
-    python benchmarks/reproduce.py quick --publish docs/results   # docs/results/paper_quick-<machine>
-    python benchmarks/reproduce.py quick --dry-run        # the runs and the stated cost
 
-The protocols are ``benchmarks/protocols/paper_quick.yaml`` and ``paper_full.yaml``; results go
+The protocols are ``benchmarks/protocols/paper_defaults.yaml`` (the package's training defaults,
+5 algorithms, 5 seeds) and ``paper_full.yaml`` (the paper's LSTM network, 10 seeds); results go
 to ``runs/bench/paper_<protocol>/`` (one folder per run, resumable: rerun the same command after
 an interruption) and the report to its ``report/`` folder. ``--publish ROOT`` copies the runs'
 data (no checkpoints) with a manifest and the report into the contribution folder
 ``ROOT/<protocol>-<machine>`` and says whether it is fit to commit (``torchrl-gdq report
 --check``). Extra ``key=value`` arguments change the sweep, e.g. ``axes.seed=[0,1]`` or
-``time_budget_s=120`` (a sweep with overrides is not publishable).
+``total_frames=100000`` (a sweep with overrides is not publishable).
 """
 
 from __future__ import annotations
@@ -23,13 +24,13 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-PROTOCOLS = {"quick": HERE / "protocols" / "paper_quick.yaml",
+PROTOCOLS = {"defaults": HERE / "protocols" / "paper_defaults.yaml",
              "full": HERE / "protocols" / "paper_full.yaml"}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("protocol", choices=sorted(PROTOCOLS), help="quick or full")
+    parser.add_argument("protocol", choices=sorted(PROTOCOLS), help="defaults or full")
     parser.add_argument("overrides", nargs="*", help="key=value sweep overrides")
     parser.add_argument("--results", help="results folder (default runs/bench/paper_<protocol>)")
     parser.add_argument("--workers", type=int, default=2, help="runs at once (default 2)")

@@ -272,14 +272,17 @@ def test_cli_report(tmp_path, capsys):
 
 # --------------------------------------------------------------------------- sweep files
 def test_protocols_plan_the_paper_runs():
-    quick = load_sweep(PROTOCOLS / "paper_quick.yaml")
+    defaults = load_sweep(PROTOCOLS / "paper_defaults.yaml")
     full = load_sweep(PROTOCOLS / "paper_full.yaml")
-    q, f = plan_runs(quick, "r"), plan_runs(full, "r")
-    assert len(q) == 2 * 3 * 3 and {r.algo for r in q} == {"gdq", "qmix"}
+    d, f = plan_runs(defaults, "r"), plan_runs(full, "r")
+    assert len(d) == 5 * 3 * 5 and {r.algo for r in d} == {"gdq", "gdq_paper", "qmix", "vdn", "iql"}
     assert len(f) == 4 * 3 * 10 and {r.algo for r in f} == {"gdq", "qmix", "vdn", "iql"}
     assert {r.n_robots for r in f} == {2, 4, 8} and {r.seed for r in f} == set(range(10))
-    assert quick.cost and full.cost  # each states what it costs
-    assert quick.base["time_budget_s"] > 0
+    assert defaults.cost and full.cost  # each states what it costs
+    # a frame budget per robot count, so that runs of any machine pool into one table
+    budget = {r.n_robots: r.config["total_frames"] for r in d}
+    assert budget == {2: 300_000, 4: 400_000, 8: 600_000} and defaults.machines == "pooled"
+    assert not any(r.config.get("time_budget_s") for r in d)
     # every run evaluates on the unseen map with the same goal sequence
     assert {(r.evaluation.maps, r.evaluation.seed) for r in f} == {(("test",), 12345)}
     assert f[0].name == "gdq-n2-s0" and Path(f[0].run_dir) == Path("r") / "gdq-n2-s0"
@@ -298,7 +301,7 @@ def test_sweep_file_errors_name_the_problem():
     with pytest.raises(SweepError, match="does not exist"):
         load_sweep("no/such/file.yaml")
     # overrides: axes, evaluation, and config keys for every run
-    s = load_sweep(PROTOCOLS / "paper_quick.yaml", ["axes.seed=[7]", "evaluation.steps=99",
+    s = load_sweep(PROTOCOLS / "paper_defaults.yaml", ["axes.seed=[7]", "evaluation.steps=99",
                                                      "optim.lr=0.001"])  # fmt: skip
     assert s.axes["seed"] == [7] and s.evaluation.steps == 99 and s.base["optim.lr"] == 0.001
     assert run_name("gdq", 4, 1, "maps/corridor.json") == "gdq-n4-s1-corridor"
