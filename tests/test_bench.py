@@ -452,8 +452,8 @@ def test_reproduce_script_dry_run_and_publish(tmp_path, capsys):
     spec = importlib.util.spec_from_file_location("reproduce", ROOT / "benchmarks" / "reproduce.py")
     reproduce = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(reproduce)
-    assert reproduce.main(["quick", "--dry-run"]) == 0
-    assert "18 runs" in capsys.readouterr().out
+    assert reproduce.main(["defaults", "--dry-run", "--results", str(tmp_path / "none")]) == 0
+    assert "75 runs" in capsys.readouterr().out
     results = _write_fixture(tmp_path / "results")
     (results / "sweep.yaml").write_text(yaml.safe_dump(
         {"name": "fixture", "axes": {"algo": ["gdq", "qmix"], "n_robots": [4, 8],
