@@ -270,6 +270,23 @@ def test_cli_report(tmp_path, capsys):
     assert "no finished run" in capsys.readouterr().err
 
 
+@needs_rliable
+def test_report_sets_the_papers_gdq_beside_both_gdq_estimators(tmp_path, capsys):
+    results = _write_fixture(tmp_path / "results")
+    for run in sorted(results.glob("gdq-n8-s*")):  # the same runs, as if made by gdq_paper
+        twin = results / run.name.replace("gdq-", "gdq_paper-")
+        twin.mkdir()
+        (twin / "metrics.csv").write_text((run / "metrics.csv").read_text())
+        result = json.loads((run / "result.json").read_text())
+        (twin / "result.json").write_text(json.dumps({**result, "algo": "gdq_paper",
+                                                      "name": twin.name}))  # fmt: skip
+    assert cli_main(["report", str(results), "--reps", "50", "--out", str(tmp_path / "r")]) == 0
+    printed = capsys.readouterr().out
+    assert "| GDQ | 8 | 24.0 ± 1.0 | 24.3 ± 2.8 |" in printed
+    assert "| GDQ_PAPER | 8 | 24.0 ± 1.0 | 24.3 ± 2.8 |" in printed
+    assert "| QMIX | 8 |" in printed and "| GDQ_PAPER | 4 |" not in printed
+
+
 # --------------------------------------------------------------------------- sweep files
 def test_protocols_plan_the_paper_runs():
     defaults = load_sweep(PROTOCOLS / "paper_defaults.yaml")

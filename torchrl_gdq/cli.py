@@ -7,11 +7,11 @@ Examples::
     torchrl-gdq eval runs/gdq-n4-s0/latest --map test --steps 2000
     torchrl-gdq resume runs/gdq-n4-s0
     torchrl-gdq export runs/gdq-n4-s0 --format onnx --robot 0
-    torchrl-gdq bench benchmarks/protocols/paper_quick.yaml --workers 2 --report
-    torchrl-gdq report runs/bench/paper_quick --reps 2000
+    torchrl-gdq bench benchmarks/protocols/paper_defaults.yaml --workers 2 --report
+    torchrl-gdq report runs/bench/paper_defaults --reps 2000
     torchrl-gdq bench benchmarks/protocols/tiny.yaml --publish docs/results
     torchrl-gdq report --check docs/results/tiny-2core
-    torchrl-gdq report docs/results/paper_quick-<machine-a> docs/results/paper_quick-<machine-b> --out merged
+    torchrl-gdq report docs/results/paper_defaults-<machine-a> docs/results/paper_defaults-<machine-b> --out merged
 """
 
 from __future__ import annotations
@@ -241,7 +241,7 @@ def _parser() -> argparse.ArgumentParser:
     x.add_argument("--robot", type=int, help="one robot's network (default: the team's)")
     x.set_defaults(func=_cmd_export)
     b = sub.add_parser("bench", help="run a sweep file (algorithms x N x seeds x maps)")
-    b.add_argument("sweep", help="sweep YAML file, e.g. benchmarks/protocols/paper_quick.yaml")
+    b.add_argument("sweep", help="sweep YAML file, e.g. benchmarks/protocols/paper_defaults.yaml")
     b.add_argument(
         "overrides",
         nargs="*",

@@ -36,6 +36,8 @@ PAPER_TABLE_I: dict[tuple[str, int], dict[str, tuple[float, float]]] = {
     ("qmix", 8): {"reward": (18.2, 3.9), "steps": (361.0, 29.0), "collision": (34.2, 4.1)},
     ("gdq", 8): {"reward": (24.3, 2.8), "steps": (285.0, 22.0), "collision": (17.3, 2.3)},
 }
+# the paper's GDQ, beside both of ours (the navigation estimator and the paper's)
+PAPER_ALGO = {"gdq_paper": "gdq"}
 PAPER_TRAINING = (
     "N = 4: GDQ stabilises above ~90 % success in ~1700 epochs (150 min of training), "
     "QMIX reaches ~80 % in the same epochs (190 min); N = 2 comparable; N = 8 GDQ better."
@@ -153,7 +155,7 @@ class _Tables:
                 row, count = [a.upper(), task_label(t)], 0
                 for m in ("reward", "steps", "collision"):
                     mean, std, count = stats.mean_std(self.scores[a][t][m])
-                    paper = (PAPER_TABLE_I.get((a, self.n_of[t]), {}).get(m)
+                    paper = (PAPER_TABLE_I.get((PAPER_ALGO.get(a, a), self.n_of[t]), {}).get(m)
                              if t in self.paper_tasks else None)  # fmt: skip
                     row += [
                         tables.pm(mean, std, DECIMALS[m]),

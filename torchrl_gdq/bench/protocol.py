@@ -3,7 +3,7 @@
 A protocol (sweep) file names the overrides every run shares (``base``), the axes to cross,
 optional overrides for particular axis values, and the greedy evaluation every run ends with::
 
-    name: paper_quick
+    name: my_protocol
     cost: "18 runs x 270 s of training; ~50 min on 2 cores with --workers 2"
     base:                       # any TrainConfig key, nested or dotted
       env.name: navigation

@@ -9,8 +9,8 @@ system every node sees). A Ray worker that dies mid-run (killed, out of memory) 
 Ray, and the retry continues the run from its last checkpoint.
 
 Example:
-    >>> sweep = load_sweep("benchmarks/protocols/paper_quick.yaml")  # doctest: +SKIP
-    >>> summary = run_sweep(sweep, "runs/bench/paper_quick", workers=2)  # doctest: +SKIP
+    >>> sweep = load_sweep("benchmarks/protocols/paper_defaults.yaml")  # doctest: +SKIP
+    >>> summary = run_sweep(sweep, "runs/bench/paper_defaults", workers=2)  # doctest: +SKIP
 """
 
 from __future__ import annotations
