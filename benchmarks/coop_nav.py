@@ -91,8 +91,9 @@ def estimate_seconds(backend: str, config: dict, evaluation: EvaluationSpec) -> 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         description=__doc__.split("\n")[0],
-        epilog="Cost: about 2 min per VMAS run and 4 min per mpe2 run on 2 cores, two at a time: "
-        "about 1 h for both backends x 4 algorithms x 5 seeds (--dry-run prints the estimate).",
+        epilog="Cost: about 4 min per VMAS run and 4 min per mpe2 run on 2 cores, two at a time: "
+        "about 80 min for both backends x 4 algorithms x 5 seeds (--dry-run prints the "
+        "estimate).",
     )
     p.add_argument("overrides", nargs="*", help="key=value overrides of every run / the sweep")
     p.add_argument("--backend", nargs="+", default=list(BACKENDS), metavar="BACKEND",
@@ -105,7 +106,7 @@ def _parser() -> argparse.ArgumentParser:
         "--frames",
         type=int,
         help="env steps per run (default: the protocol's: "
-        "VMAS 150000, mpe2 40000); epsilon anneals over the protocol's share of it",
+        "VMAS 300000, mpe2 40000); epsilon anneals over the protocol's share of it",
     )
     p.add_argument(
         "--workers",

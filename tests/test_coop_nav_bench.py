@@ -174,10 +174,13 @@ def test_dry_run_lists_the_runs_and_their_cost(coop_nav, capsys, tmp_path):
     out = capsys.readouterr().out
     assert out.index("pettingzoo: 20 runs") < out.index("vmas: 20 runs")
     assert "30000 frames" in out and "iql-n3-s4" in out and "estimated total" in out
-    # --frames keeps the protocol's share of the budget for epsilon's annealing (40 %)
+    # --frames keeps the protocol's share of the budget for epsilon's annealing (VMAS: 60k of
+    # 300k, mpe2: 16k of 40k)
     args = coop_nav._parser().parse_args(["--frames", "30000"])
     overrides = coop_nav._sweep_overrides(args, "vmas", [0])
-    assert "total_frames=30000" in overrides and "exploration.anneal_frames=12000" in overrides
+    assert "total_frames=30000" in overrides and "exploration.anneal_frames=6000" in overrides
+    overrides = coop_nav._sweep_overrides(args, "pettingzoo", [0])
+    assert "exploration.anneal_frames=12000" in overrides
 
 
 def test_cost_model_example(coop_nav):

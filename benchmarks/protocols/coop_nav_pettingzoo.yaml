@@ -14,8 +14,9 @@ description: >-
 cost: >-
   20 runs x ~3.5-4 min (40k frames at ~290 frames/s, ~140 s, plus 5k updates at ~14 ms, ~70 s,
   at 1 torch thread under a load of 2-3 on 2 cores; ~15 s of evaluation) / 2 workers =
-  ~35-40 min on 2 cores. A 55-s trial of GDQ (12.9k frames, 744 updates) had not yet moved
-  from the random policy's reward (-26.6 vs -26.7).
+  ~35-40 min on 2 cores. The budget is past the point where the curve flattens: a GDQ run's
+  training reward, in 5k-step windows, was -27.8, -24.6, -21.7, then -20.6 to -21.5 in every
+  window from 15k to 35k steps.
 base:
   env.name: coop_nav
   env.backend: pettingzoo

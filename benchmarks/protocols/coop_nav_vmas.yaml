@@ -9,15 +9,16 @@ name: coop_nav_vmas
 description: >-
   IQL, VDN, QMIX and GDQ on VMAS simple_spread (3 agents, 3 landmarks, 25-step episodes,
   5 discrete moves; 2x64 relu networks, gamma 0.95, L2 TD loss), 5 seeds each, a budget of
-  150k env steps (6000 episodes) per run, then a greedy evaluation on 16 envs x 500 steps
-  (320 episodes) with the same seed for every run. The paper trains ~100 min per method; this
-  is a frame budget sized for a 2-core CPU.
+  300k env steps (12000 episodes) per run, then a greedy evaluation on 16 envs x 500 steps
+  (320 episodes) with the same seed for every run. The paper trains ~100 min per method; here
+  the budget is where the learning curve has flattened: a 360k-step GDQ run's training reward,
+  in 40k-step windows, was -139.8, -128.9, -124.6, then between -123.3 and -131.2 in every
+  window from 80k to 360k, so the last ~200k steps of a run are on the plateau.
 cost: >-
-  20 runs x ~2-2.5 min (150k frames and ~4.7k updates at 1 torch thread: GDQ trained 94k
-  frames in 65 s, i.e. ~105 s for 150k, under a load of 2-3 on 2 cores, plus ~10 s of
-  start-up and evaluation; other algorithms not timed separately) / 2 workers =
-  ~20-25 min on 2 cores, plus ~1 min for the report. Disk: ~0.1 GB per run while running,
-  ~1 MB per finished run.
+  Measured for GDQ: 1.35k env steps/s at 1 torch thread with another run on the second core
+  (2-core AMD EPYC), so ~225 s of training per run, plus ~15 s of start-up and evaluation;
+  20 runs / 2 workers: ~40 min on 2 cores, plus ~1 min for the report. Disk: ~0.1 GB per run
+  while running, ~1 MB per finished run. The report states the measured wall time per run.
 base:
   env.name: coop_nav
   env.backend: vmas
@@ -27,9 +28,9 @@ base:
   # spread over states stayed below 1; with relu GDQ's greedy reward was -126.7 after 94k
   # frames (random: -142.8). Trials: n_step 3, global_value_weight 1 (as the preset)
   model.activation: relu
-  total_frames: 150000
+  total_frames: 300000          # epsilon 1 -> 0.05 over the first 60k (the preset)
   replay.warmup_frames: 2000
-  checkpoint.interval_frames: 50000   # a killed run loses at most ~40 s
+  checkpoint.interval_frames: 100000  # a killed run loses at most ~75 s
   eval.interval_frames: 0       # the trainer's own greedy check only at the end, short:
   eval.steps: 25                # the protocol's evaluation is the `evaluation` section
   eval.num_envs: 2
