@@ -91,6 +91,10 @@ plugins:
             docstring_section_style: table
             scoped_crossrefs: true
 
+# each published report is linked from the generated results/index.md, not listed here
+not_in_nav: |
+  results/*/report.md
+
 nav:
   - Home: index.md
   - Quick start: quick-start.md
@@ -128,7 +132,6 @@ nav:
       - Training throughput: benchmarks/training-throughput.md
       - Contributing results: contributing-results.md
       - Published results: results/index.md
-      - "Smoke protocol tiny (2-core CPU; not a result)": results/tiny-2core/report.md
   - Design choices and evidence: design-choices.md
   - Reliability: reliability.md
   - Changelog: changelog.md

@@ -78,6 +78,30 @@ def test_iqm_is_the_mean_of_the_middle_half():
 
 
 @needs_rliable
+def test_bootstrapped_statistics_are_rliables_to_the_bit():
+    """The IQM and the probability of improvement inside the bootstrap equal rliable's
+    ``aggregate_iqm`` and ``probability_of_improvement`` exactly, ties included."""
+    from rliable import metrics
+
+    from torchrl_gdq.bench import stats
+
+    rng = np.random.default_rng(0)
+    for trial in range(300):
+        runs_x, runs_y, tasks = rng.integers(1, 8), rng.integers(1, 8), rng.integers(1, 4)
+        # few distinct values: many ties; or continuous scores
+        if trial % 2:
+            draw = lambda *shape: rng.integers(0, 4, shape).astype(float)  # noqa: E731
+        else:
+            draw = lambda *shape: rng.normal(size=shape)  # noqa: E731
+        x, y = draw(runs_x, tasks), draw(runs_y, tasks)
+        assert stats._iqm(x) == metrics.aggregate_iqm(x)
+        assert stats._poi(x, y) == metrics.probability_of_improvement(x, y)
+        assert stats._poi(x, x) == metrics.probability_of_improvement(x, x) == 0.5
+    y[0, 0] = np.nan
+    assert math.isnan(stats._poi(x, y)) and math.isnan(metrics.probability_of_improvement(x, y))
+
+
+@needs_rliable
 def test_mean_std_by_hand():
     from torchrl_gdq.bench import stats
 
@@ -283,8 +307,8 @@ def test_report_sets_the_papers_gdq_beside_both_gdq_estimators(tmp_path, capsys)
     assert cli_main(["report", str(results), "--reps", "50", "--out", str(tmp_path / "r")]) == 0
     printed = capsys.readouterr().out
     assert "| GDQ | 8 | 24.0 ± 1.0 | 24.3 ± 2.8 |" in printed
-    assert "| GDQ_PAPER | 8 | 24.0 ± 1.0 | 24.3 ± 2.8 |" in printed
-    assert "| QMIX | 8 |" in printed and "| GDQ_PAPER | 4 |" not in printed
+    assert "| GDQ-paper | 8 | 24.0 ± 1.0 | 24.3 ± 2.8 |" in printed
+    assert "| QMIX | 8 |" in printed and "| GDQ-paper | 4 |" not in printed
 
 
 # --------------------------------------------------------------------------- sweep files
@@ -321,6 +345,11 @@ def test_sweep_file_errors_name_the_problem():
     s = load_sweep(PROTOCOLS / "paper_defaults.yaml", ["axes.seed=[7]", "evaluation.steps=99",
                                                      "optim.lr=0.001"])  # fmt: skip
     assert s.axes["seed"] == [7] and s.evaluation.steps == 99 and s.base["optim.lr"] == 0.001
+    assert s.overrides == ["axes.seed=[7]", "evaluation.steps=99", "optim.lr=0.001"]
+    # overrides that set what the file says leave the protocol as it is: none recorded
+    same = load_sweep(PROTOCOLS / "paper_defaults.yaml", ["axes.seed=[0,1,2,3,4]",
+                                                        "evaluation.steps=1000"])  # fmt: skip
+    assert same.overrides == [] and same.axes == load_sweep(PROTOCOLS / "paper_defaults.yaml").axes
     assert run_name("gdq", 4, 1, "maps/corridor.json") == "gdq-n4-s1-corridor"
 
 
@@ -600,6 +629,15 @@ def test_check_names_what_is_missing_or_dirty(tiny_copy, capsys):
     assert cli_main(["report", "--check", str(tiny_copy)]) == 1
     assert "missing seed 1" in capsys.readouterr().out
     assert "missing file manifest.json" in check_contribution(tiny_copy.parent)[0]
+
+
+def test_check_accepts_overrides_that_leave_the_protocol_as_it_is(tiny_copy):
+    from torchrl_gdq.bench.contribution import check_contribution
+
+    _edit_json(tiny_copy / "manifest.json", overrides=["axes.algo=[gdq,qmix]", "axes.seed=[0,1]"])
+    assert check_contribution(tiny_copy) == []
+    _edit_json(tiny_copy / "manifest.json", overrides=["axes.seed=[0]"])  # one seed fewer
+    assert "made with overrides ['axes.seed=[0]']" in "\n".join(check_contribution(tiny_copy))
 
 
 @needs_rliable

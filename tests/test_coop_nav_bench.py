@@ -138,7 +138,7 @@ def test_report_of_hand_made_results(tmp_path):
     assert "- mpe2 (PettingZoo), greedy, reward: QMIX -22.0, GDQ -23.0" in md
     assert "VMAS: GDQ's mean reward >= QMIX's: training yes (-130.0 vs -135.0); greedy yes" in md
     assert "mpe2 (PettingZoo): GDQ's mean reward >= QMIX's: training no" in md
-    assert "Longest run: 130 s (goal: at most 600 s per run): met." in md
+    assert "Longest run: 130 s." in md
     assert "GDQ > QMIX > VDN, IQL" in md  # the paper's ordering beside ours
 
 

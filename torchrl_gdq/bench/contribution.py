@@ -27,6 +27,7 @@ import yaml
 
 from torchrl_gdq.bench.protocol import (
     SweepError,
+    load_sweep,
     plan_runs,
     run_grid,
     run_name,
@@ -201,7 +202,7 @@ def check_contribution(folder: str | Path) -> list[str]:
             f"{sha256_of(protocol)[:12]}, the runs were made with {manifest['protocol_sha256'][:12]}"
             " (the protocol changed since: rerun it)"
         )
-    if manifest["overrides"]:
+    if manifest["overrides"] and _changes_protocol(protocol, manifest["overrides"]):
         problems.append(f"made with overrides {manifest['overrides']}: a contribution runs the "
                         "protocol as its file says")  # fmt: skip
     commit = manifest["commit"]
@@ -222,6 +223,16 @@ def check_contribution(folder: str | Path) -> list[str]:
     if ckpts:
         problems.append(f"checkpoints {ckpts[:3]}: a contribution holds no checkpoints")
     return problems
+
+
+def _changes_protocol(protocol: Path | None, overrides: list[str]) -> bool:
+    """Whether ``overrides`` change the sweep of the ``protocol`` file (True when unknown)."""
+    if protocol is None:
+        return True
+    try:
+        return bool(load_sweep(protocol, overrides).overrides)
+    except SweepError:
+        return True
 
 
 def _check_runs(folder: Path, protocol: Path, manifest: dict[str, Any]) -> list[str]:

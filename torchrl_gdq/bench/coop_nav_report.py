@@ -19,6 +19,7 @@ from torchrl_gdq.bench.results import (
     Metric,
     ReportOptions,
     algo_key,
+    algo_label,
     eval_map_of,
     eval_score,
     task_label,
@@ -127,9 +128,9 @@ def write_coop_nav_report(
     lines += _coop_nav_ordering(scores, algos, backends, table, ref)
     if pois:
         lines += [
-            f"## Probability of improvement of {ref.upper()} (greedy evaluation, rliable, 95 % CI)",
+            f"## Probability of improvement of {algo_label(ref)} (greedy evaluation, rliable, 95 % CI)",
             "",
-            f"P({ref.upper()} better than the other) on one seed drawn from each: higher reward, "
+            f"P({algo_label(ref)} better than the other) on one seed drawn from each: higher reward, "
             "smaller distance, fewer collisions. 0.5 is a tie.",
             "",
         ]
@@ -141,7 +142,7 @@ def write_coop_nav_report(
                 if b not in pois[(other, table[0].key)]:
                     continue
                 cells = [tables.ci(*pois[(other, m.key)].get(b, (math.nan,) * 3), 2) for m in table]
-                rows.append([other.upper(), task_label(b), *cells])
+                rows.append([algo_label(other), task_label(b), *cells])
         lines += [tables.md_table(head, rows), ""]
     lines += _coop_nav_cost(runs, algos, backends)
     if "learning_curves.png" in files:
@@ -186,7 +187,7 @@ def _coop_nav_table(scores, iqms, algos, backends, table: Sequence[Metric]) -> s
         for a in algos:
             if b not in scores[a]:
                 continue
-            row = [a.upper(), task_label(b)]
+            row = [algo_label(a), task_label(b)]
             count = 0
             for m in table:
                 mean, std, count = stats.mean_std(scores[a][b][m.key])
@@ -207,7 +208,7 @@ def _coop_nav_ordering(scores, algos, backends, table: Sequence[Metric], ref: st
                          if b in scores[split][a]]  # fmt: skip
                 means = sorted((x for x in means if math.isfinite(x[1])), key=lambda x: x[1],
                                reverse=not m.lower_is_better)  # fmt: skip
-                order = ", ".join(f"{a.upper()} {v:.{m.decimals}f}" for a, v in means) or "n/a"
+                order = ", ".join(f"{algo_label(a)} {v:.{m.decimals}f}" for a, v in means) or "n/a"
                 lines += [f"- {task_label(b)}, {name}, {m.label.lower()}: {order}"]
     reward = table[0].key
     lines += [""]
@@ -220,7 +221,7 @@ def _coop_nav_ordering(scores, algos, backends, table: Sequence[Metric], ref: st
                 verdict = "yes" if got[ref] >= got["qmix"] else "no"
                 checks.append(f"{name} {verdict} ({got[ref]:.1f} vs {got['qmix']:.1f})")
         if checks and ref != "qmix":
-            lines += [f"- {task_label(b)}: {ref.upper()}'s mean reward >= QMIX's: "
+            lines += [f"- {task_label(b)}: {algo_label(ref)}'s mean reward >= QMIX's: "
                       + "; ".join(checks) + "."]  # fmt: skip
     return [*lines, ""]
 
@@ -242,9 +243,8 @@ def _coop_nav_cost(runs, algos, backends) -> list[str]:
                     for k in ("frames", "updates", "train_time_s", "wall_time_s")]  # fmt: skip
             wall = max(float(r.get("wall_time_s", math.nan)) for r in sel)
             walls.append(wall)
-            rows.append([a.upper(), task_label(b), *cell, tables.fmt(wall, 0)])
+            rows.append([algo_label(a), task_label(b), *cell, tables.fmt(wall, 0)])
     lines += [tables.md_table(head, rows), ""]
     if walls and all(math.isfinite(w) for w in walls):
-        verdict = "met" if max(walls) <= 600 else "not met"
-        lines += [f"Longest run: {max(walls):.0f} s (goal: at most 600 s per run): {verdict}.", ""]
+        lines += [f"Longest run: {max(walls):.0f} s.", ""]
     return lines

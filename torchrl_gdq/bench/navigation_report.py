@@ -22,6 +22,7 @@ from torchrl_gdq.bench.results import (
     POI_METRICS,
     ReportOptions,
     algo_key,
+    algo_label,
     eval_map_of,
     eval_score,
     task_label,
@@ -152,7 +153,7 @@ class _Tables:
             for t in self.tasks:
                 if t not in self.scores[a]:
                     continue
-                row, count = [a.upper(), task_label(t)], 0
+                row, count = [algo_label(a), task_label(t)], 0
                 for m in ("reward", "steps", "collision"):
                     mean, std, count = stats.mean_std(self.scores[a][t][m])
                     paper = (PAPER_TABLE_I.get((PAPER_ALGO.get(a, a), self.n_of[t]), {}).get(m)
@@ -184,13 +185,13 @@ class _Tables:
                     continue
                 cells = [tables.ci(*self.iqms[(a, m)].get(t, (math.nan,) * 3), DECIMALS[m])
                          for m in METRICS]  # fmt: skip
-                rows.append([a.upper(), task_label(t), *cells])
+                rows.append([algo_label(a), task_label(t), *cells])
         return [*lines, tables.md_table(head, rows), ""]
 
     def poi_table(self) -> list[str]:
         if not self.pois:
             return []
-        ref = self.ref.upper()
+        ref = algo_label(self.ref)
         lines = [
             f"## Probability of improvement of {ref} (rliable, 95 % CI)",
             "",
@@ -207,7 +208,7 @@ class _Tables:
                     continue
                 cells = [tables.ci(*self.pois[(other, m)].get(t, (math.nan,) * 3), 2)
                          for m in POI_METRICS]  # fmt: skip
-                rows.append([other.upper(), task_label(t), *cells])
+                rows.append([algo_label(other), task_label(t), *cells])
         return [*lines, tables.md_table(head, rows), ""]
 
     def training_table(self) -> list[str]:
@@ -229,5 +230,5 @@ class _Tables:
                         for k in ("success", "collision", "reward")]  # fmt: skip
                 cell += [tables.pm(*stats.mean_std([r.get(k, math.nan) for r in sel])[:2], 0)
                          for k in ("frames", "epochs_per_robot", "train_time_s")]  # fmt: skip
-                rows.append([a.upper(), task_label(t), *cell])
+                rows.append([algo_label(a), task_label(t), *cell])
         return [*lines, tables.md_table(head, rows), ""]

@@ -17,6 +17,7 @@ from torchrl_gdq.bench.results import (
     METRICS,
     NAV_METRICS,
     Metric,
+    algo_label,
     task_label,
 )
 
@@ -72,7 +73,7 @@ def plot_curves(
                     std = np.nanstd(ys, axis=0, ddof=1) if len(ys) > 1 else np.zeros_like(mean)
                 ax = axes[row][col]
                 color = f"C{i}"
-                ax.plot(grid, mean, color=color, label=f"{a.upper()} ({len(sel)} seeds)")
+                ax.plot(grid, mean, color=color, label=f"{algo_label(a)} ({len(sel)} seeds)")
                 ax.fill_between(grid, mean - std, mean + std, color=color, alpha=0.2, linewidth=0)
         for row, m in enumerate(metrics):
             ax = axes[row][col]
@@ -107,7 +108,7 @@ def plot_iqm(iqms, algos, tasks, path: Path, reps: int) -> None:
                     lo.append(point - low)
                     hi.append(high - point)
             if xs:
-                ax.bar(xs, ys, width=width, color=f"C{i}", label=a.upper(),
+                ax.bar(xs, ys, width=width, color=f"C{i}", label=algo_label(a),
                        yerr=[lo, hi], capsize=3, error_kw={"linewidth": 1})  # fmt: skip
         ax.set_xticks(range(len(groups)))
         ax.set_xticklabels([f"N={task_label(t)}" for t in groups], fontsize=8)

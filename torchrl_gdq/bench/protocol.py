@@ -245,7 +245,8 @@ def sweep_from_dict(data: dict[str, Any], overrides: Sequence[str] = ()) -> Swee
 
 def load_sweep(path: str | Path, overrides: Sequence[str] = ()) -> SweepSpec:
     """Read a sweep YAML file (``safe_load``) and apply ``key=value`` overrides; the spec
-    records the file (as given), its sha256 and the overrides."""
+    records the file (as given), its sha256 and the overrides (none when they only set what the
+    file says)."""
     path = Path(path)
     if not path.is_file():
         raise SweepError(f"sweep file {str(path)!r} does not exist")
@@ -256,8 +257,18 @@ def load_sweep(path: str | Path, overrides: Sequence[str] = ()) -> SweepSpec:
         if key in data:
             raise SweepError(f"sweep file {str(path)!r} sets {key!r}, which load_sweep records")
     spec = sweep_from_dict(data, overrides)
+    if overrides and _same_sweep(spec, sweep_from_dict(data)):
+        spec.overrides = []  # overrides that set what the file says: the protocol as it is
     spec.protocol_file, spec.protocol_sha256 = path.as_posix(), sha256_of(path)
     return spec
+
+
+def _same_sweep(a: SweepSpec, b: SweepSpec) -> bool:
+    """Whether two specs run the same sweep (their provenance aside)."""
+    da, db = a.to_dict(), b.to_dict()
+    for key in _PROVENANCE_KEYS:
+        da.pop(key), db.pop(key)
+    return da == db
 
 
 def sha256_of(path: str | Path) -> str:

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "BACKEND_LABELS",
     "COOP_METRICS",
     "COOP_NAV",
     "COOP_NAV_TABLE",
@@ -29,17 +30,17 @@ __all__ = [
     "METRICS",
     "NAVIGATION",
     "NAV_METRICS",
-    "BACKEND_LABELS",
-    "ReportOptions",
-    "task_label",
     "POI_METRICS",
     "Metric",
     "ReportMetrics",
+    "ReportOptions",
     "algo_key",
+    "algo_label",
     "backend_of",
     "eval_map_of",
-    "load_results",
     "eval_score",
+    "load_results",
+    "task_label",
     "task_of",
 ]
 
@@ -102,7 +103,8 @@ LABELS = {k: m.label for k, m in NAV_METRICS.items()}
 DECIMALS = {k: m.decimals for k, m in NAV_METRICS.items()}
 LOWER_IS_BETTER = {k for k, m in NAV_METRICS.items() if m.lower_is_better}
 POI_METRICS = ("reward", "steps", "collision")
-_ALGO_ORDER = ("gdq", "qmix", "vdn", "iql")
+_ALGO_ORDER = ("gdq", "gdq_paper", "qmix", "vdn", "iql")
+_ALGO_LABELS = {"gdq_paper": "GDQ-paper"}  # GDQ with the paper's estimator
 
 
 def task_of(result: dict[str, Any]) -> str:
@@ -187,8 +189,13 @@ def load_results(results_dir: str | Path) -> list[dict[str, Any]]:
     return runs
 
 
+def algo_label(algo: str) -> str:
+    """An algorithm's name in tables and plots: ``GDQ``, ``GDQ-paper``, ``QMIX``, ..."""
+    return _ALGO_LABELS.get(algo, algo.upper())
+
+
 def algo_key(algo: str) -> tuple[int, str]:
-    """Sort key of algorithms: GDQ, QMIX, VDN, IQL, then the others by name."""
+    """Sort key of algorithms: GDQ, GDQ-paper, QMIX, VDN, IQL, then the others by name."""
     return (_ALGO_ORDER.index(algo) if algo in _ALGO_ORDER else len(_ALGO_ORDER), algo)
 
 

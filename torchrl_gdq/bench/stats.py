@@ -1,11 +1,14 @@
-"""Statistics over seeds, by ``rliable`` (Agarwal et al., 2021): nothing is re-implemented here.
+"""Statistics over seeds, by ``rliable`` (Agarwal et al., 2021).
 
 Scores are arranged as rliable expects: a matrix ``[num_runs, num_tasks]`` per algorithm (a
-task here is one robot count N). The interquartile mean is ``rliable.metrics.aggregate_iqm``,
-its 95 % confidence interval the stratified bootstrap of
-``rliable.library.get_interval_estimates`` (runs resampled within each task), and the
-probability of improvement ``rliable.metrics.probability_of_improvement`` (Mann-Whitney U),
-with its CI from the same function on pairs of score matrices.
+task here is one robot count N). The 95 % confidence intervals are the stratified bootstrap of
+``rliable.library.get_interval_estimates`` (runs resampled within each task). The statistics
+it bootstraps are rliable's, computed the same way without scipy's per-call overhead (about
+1 ms a call, 20k-50k calls a report): the interquartile mean is ``rliable.metrics.aggregate_iqm``
+(``scipy.stats.trim_mean(x, 0.25)``: the same partition and mean), the probability of
+improvement ``rliable.metrics.probability_of_improvement`` (the Mann-Whitney U of each task as
+the count of pairs X > Y plus half the ties, over the pairs; averaged over tasks).
+``tests/test_bench.py`` checks both against rliable's on random scores with ties.
 
 Every bootstrap is seeded (``seed``) and leaves numpy's global random state as it found it:
 the same scores always give the same intervals.
@@ -55,6 +58,32 @@ __all__ = [
 
 def _rliable():
     return _library, _metrics
+
+
+def _iqm(scores) -> float:
+    """``rliable.metrics.aggregate_iqm``: the 25 % trimmed mean of every score (``trim_mean``'s
+    partition, so the same float)."""
+    a = np.asarray(scores, dtype=float).ravel()
+    if a.size == 0:
+        return float("nan")
+    low = int(0.25 * a.size)
+    high = a.size - low
+    return np.mean(np.partition(a, (low, high - 1))[low:high])
+
+
+def _poi(x: np.ndarray, y: np.ndarray) -> float:
+    """``rliable.metrics.probability_of_improvement`` of ``[runs_x, tasks]`` over
+    ``[runs_y, tasks]``: per task, U / (runs_x runs_y) with U the pairs X > Y plus half the
+    ties (Mann-Whitney's U, exactly); the mean over tasks."""
+    per_task = []
+    for j in range(x.shape[1]):
+        a, b = x[:, j, None], y[None, :, j]
+        if np.isnan(a).any() or np.isnan(b).any():
+            per_task.append(float("nan"))
+            continue
+        u = np.count_nonzero(a > b) + 0.5 * np.count_nonzero(a == b)
+        per_task.append(u / (x.shape[0] * y.shape[0]))
+    return np.mean(per_task)
 
 
 def as_matrix(scores) -> np.ndarray:
@@ -128,10 +157,9 @@ def iqm_with_ci(
     scores, reps: int = 2000, seed: int = 0, confidence: float = 0.95
 ) -> tuple[float, float, float]:
     """``(IQM, low, high)``: the IQM and its stratified-bootstrap confidence interval."""
-    _, metrics = _rliable()
     points, intervals = interval_estimates(
         {"x": scores},
-        lambda x: np.array([metrics.aggregate_iqm(x)]),
+        lambda x: np.array([_iqm(x)]),
         reps=reps,
         seed=seed,
         confidence=confidence,
@@ -159,8 +187,7 @@ def probability_of_improvement(
     """``(P(X > Y), low, high)``: rliable's probability of improvement of X over Y (averaged
     over tasks) and its stratified independent-bootstrap CI. Higher scores are better: negate
     both for a lower-is-better metric."""
-    _, metrics = _rliable()
-    return _two_sample(x, y, metrics.probability_of_improvement, reps, seed, confidence)
+    return _two_sample(x, y, _poi, reps, seed, confidence)
 
 
 def mean_difference(
@@ -207,15 +234,14 @@ def iqm_by_task(
     otherwise each task is bootstrapped on its own and ``"all"`` is left out. NaN scores (a run
     whose evaluation ended no epoch) are dropped; a task with no finite score is NaN.
     """
-    _, metrics = _rliable()
     names, matrix = _columns(columns)
     out: dict[str, tuple[float, float, float]] = {}
     if matrix is not None:
         k = len(names)
 
         def func(m):
-            per_task = [metrics.aggregate_iqm(m[:, [j]]) for j in range(k)]
-            return np.array(per_task + ([metrics.aggregate_iqm(m)] if k > 1 else []))
+            per_task = [_iqm(m[:, [j]]) for j in range(k)]
+            return np.array(per_task + ([_iqm(m)] if k > 1 else []))
 
         points, intervals = interval_estimates({"x": matrix}, func, reps=reps, seed=seed)
         p, ci = points["x"], intervals["x"]
@@ -240,10 +266,8 @@ def poi_by_task(
     """P(X > Y) and 95 % CI per task, and with ``overall`` also ``"all"`` (rliable's average
     over tasks) when both sides have equal run counts across tasks (X and Y may differ).
 
-    The cost is one Mann-Whitney U test per task (and one per ``"all"`` over every task) per
-    bootstrap replication, about 1 ms each on a loaded 2-core CPU; hence ``overall`` is off
-    by default."""
-    _, metrics = _rliable()
+    ``overall`` costs a statistic over every task per bootstrap replication; it is off by
+    default."""
     names = [k for k in x_columns if k in y_columns]
     _, mx = _columns({k: x_columns[k] for k in names})
     _, my = _columns({k: y_columns[k] for k in names})
@@ -252,8 +276,8 @@ def poi_by_task(
         k = len(names)
 
         def func(a, b):
-            per_task = [metrics.probability_of_improvement(a[:, [j]], b[:, [j]]) for j in range(k)]
-            over = [metrics.probability_of_improvement(a, b)] if overall and k > 1 else []
+            per_task = [_poi(a[:, [j]], b[:, [j]]) for j in range(k)]
+            over = [_poi(a, b)] if overall and k > 1 else []
             return np.array(per_task + over)
 
         points, intervals = interval_estimates({"xy": (mx, my)}, func, reps=reps, seed=seed)
