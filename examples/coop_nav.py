@@ -12,6 +12,9 @@ evaluation episodes. Any config key can be overridden on the command line::
     python examples/coop_nav.py env.backend=pettingzoo env.num_envs=8 frames_per_batch=64
     python examples/coop_nav.py --quick                 # a few seconds: does it run?
 
+100k env steps reach the bend of the learning curve; the published protocol
+(``benchmarks/protocols/coop_nav_vmas.yaml``) trains 300k, where every algorithm's curve is flat.
+
 Outputs go to ``runs/<name>/``: config.yaml, metrics.csv (``train/episode_reward``, ...),
 eval.csv, learning_curve.png and checkpoints (``torchrl-gdq resume runs/<name>`` continues).
 """
