@@ -182,12 +182,14 @@ def _command(args: argparse.Namespace, backends: list[str], seeds: list[int]) ->
 
 
 def _dry_run(sweeps: dict, results: Path, workers: int) -> None:
-    from torchrl_gdq.bench.sweep import RESULT_FILE, plan_runs
+    from torchrl_gdq.bench.run import run_progress
+    from torchrl_gdq.bench.sweep import plan_runs
 
     total = 0.0
     for backend, sweep in sweeps.items():
         runs = plan_runs(sweep, results / backend)
-        todo = [r for r in runs if not (Path(r.run_dir) / RESULT_FILE).is_file()]
+        progress = [run_progress(r.run_dir) for r in runs]
+        todo = [r for r, p in zip(runs, progress, strict=True) if p != "finished"]
         seconds, updates = estimate_seconds(backend, _resolved(runs[0]), sweep.evaluation)
         total += seconds * len(todo)
         frames = runs[0].config["total_frames"]
@@ -195,10 +197,8 @@ def _dry_run(sweeps: dict, results: Path, workers: int) -> None:
               f"{frames} frames and ~{updates} updates per run, estimated ~{seconds / 60:.1f} "
               "min each at 1 torch thread on a loaded 2-core CPU")  # fmt: skip
         print(f"  protocol's stated cost: {sweep.cost}")
-        for r in runs:
-            done = (Path(r.run_dir) / RESULT_FILE).is_file()
-            started = (Path(r.run_dir) / "latest").is_file()
-            print(f"  {r.name}" + (" (finished)" if done else " (continues)" if started else ""))
+        for r, p in zip(runs, progress, strict=True):
+            print(f"  {r.name}" + ("" if p == "new" else f" ({p})"))
     w = max(1, workers)
     print(f"estimated total: ~{total / 60:.0f} min of runs, ~{total / 60 / w:.0f} min of wall "
           f"time with {w} worker(s) (plus ~1 min for the report); the cost model is "

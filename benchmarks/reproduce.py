@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from torchrl_gdq.bench.publish import publish_and_check
     from torchrl_gdq.bench.report import write_report
-    from torchrl_gdq.bench.sweep import SweepError, load_sweep, plan_runs, run_sweep
+    from torchrl_gdq.bench.sweep import SweepError, describe_plan, load_sweep, plan_runs, run_sweep
 
     try:
         sweep = load_sweep(PROTOCOLS[args.protocol], args.overrides)
@@ -55,11 +55,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     results = Path(args.results or Path("runs") / "bench" / sweep.name)
     runs = plan_runs(sweep, results)
-    print(f"{sweep.name}: {len(runs)} runs into {results}\ncost: {sweep.cost}")
     if args.dry_run:
-        for r in runs:
-            print(f"  {r.name}")
+        print(describe_plan(sweep, runs, results))
         return 0
+    print(f"{sweep.name}: {len(runs)} runs into {results}\ncost: {sweep.cost}")
     status = 0
     if not args.report_only:
         summary = run_sweep(

@@ -521,6 +521,21 @@ def test_reproduce_script_dry_run_and_publish(tmp_path, capsys):
     assert "[fixture-box](fixture-box/report.md)" in (dest.parent / "index.md").read_text()
 
 
+def test_dry_run_says_where_each_run_stands(tmp_path, capsys):
+    results = tmp_path / "results"
+    (results / "gdq-n8-s0").mkdir(parents=True)
+    (results / "gdq-n8-s0" / "result.json").write_text("{}")
+    (results / "iql-n2-s9").mkdir()
+    (results / "iql-n2-s9" / "latest").write_text("ckpt-0000001000")
+    assert cli_main(["bench", str(PROTOCOLS / "paper_full.yaml"), "--dry-run",
+                     "--results", str(results)]) == 0  # fmt: skip
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].endswith("120 runs into " + str(results)
+                             + ": 1 finished, 1 to continue, 118 to start")  # fmt: skip
+    assert "  gdq-n8-s0 (finished)" in lines and "  iql-n2-s9 (continues)" in lines
+    assert "  qmix-n4-s3" in lines
+
+
 def test_cli_bench_dry_run_and_errors(tmp_path, capsys):
     assert cli_main(["bench", str(PROTOCOLS / "paper_full.yaml"), "--dry-run",
                      "--results", str(tmp_path)]) == 0  # fmt: skip

@@ -105,19 +105,20 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from torchrl_gdq.bench.sweep import SweepError, load_sweep, plan_runs, run_sweep
+    from torchrl_gdq.bench.sweep import (
+        SweepError,
+        describe_plan,
+        load_sweep,
+        plan_runs,
+        run_sweep,
+    )
 
     try:
         sweep = load_sweep(args.sweep, args.overrides)
         results = Path(args.results) if args.results else Path("runs") / "bench" / sweep.name
         runs = plan_runs(sweep, results)
         if args.dry_run:
-            done = sum((Path(r.run_dir) / "result.json").is_file() for r in runs)
-            print(f"sweep {sweep.name}: {len(runs)} runs into {results} ({done} finished)")
-            if sweep.cost:
-                print(f"cost: {sweep.cost}")
-            for r in runs:
-                print(f"  {r.name}")
+            print(describe_plan(sweep, runs, results))
             return 0
         print(f"sweep {sweep.name}: {len(runs)} runs into {results}")
         summary = run_sweep(

@@ -22,7 +22,14 @@ from typing import Any
 from torchrl_gdq.bench.protocol import RunSpec, SweepError
 from torchrl_gdq.bench.provenance import machine_info
 
-__all__ = ["ERROR_FILE", "RESULT_FILE", "WORKER_FILE", "check_same_config", "execute_run"]
+__all__ = [
+    "ERROR_FILE",
+    "RESULT_FILE",
+    "WORKER_FILE",
+    "check_same_config",
+    "execute_run",
+    "run_progress",
+]
 
 RESULT_FILE = "result.json"  # the marker of a finished run
 ERROR_FILE = "error.json"  # the traceback of the last failed attempt
@@ -30,6 +37,14 @@ WORKER_FILE = "worker"  # "<host>:<pid>" of the process running the run, while i
 RESULT_FORMAT = 1
 # config sections that may differ between the sweep and a run it continues (paths, display)
 _IGNORED_IN_COMPARISON = ("logging", "threads", "device")
+
+
+def run_progress(run_dir: str | Path) -> str:
+    """Where a run folder stands: ``"finished"``, ``"continues"`` (it has a checkpoint) or ``"new"``."""
+    run_dir = Path(run_dir)
+    if (run_dir / RESULT_FILE).is_file():
+        return "finished"
+    return "continues" if (run_dir / "latest").is_file() else "new"
 
 
 def check_same_config(spec: RunSpec, stored: dict[str, Any], what: str) -> None:

@@ -39,7 +39,13 @@ from torchrl_gdq.bench.protocol import (
     sweep_from_dict,
 )
 from torchrl_gdq.bench.provenance import cpu_model
-from torchrl_gdq.bench.run import ERROR_FILE, RESULT_FILE, check_same_config, execute_run
+from torchrl_gdq.bench.run import (
+    ERROR_FILE,
+    RESULT_FILE,
+    check_same_config,
+    execute_run,
+    run_progress,
+)
 
 __all__ = [
     "ERROR_FILE",
@@ -50,6 +56,7 @@ __all__ = [
     "SweepSpec",
     "SweepSummary",
     "cpu_model",
+    "describe_plan",
     "execute_run",
     "load_sweep",
     "plan_runs",
@@ -178,6 +185,22 @@ def _lock(results_dir: Path) -> Path:
 
 def _record(summary: SweepSummary, out: dict[str, Any]) -> None:
     getattr(summary, out["status"]).append(out["name"])
+
+
+def describe_plan(sweep: SweepSpec, runs: Sequence[RunSpec], results_dir: str | Path) -> str:
+    """The dry-run text of a sweep: its runs, where each stands, and the protocol's stated cost."""
+    progress = [run_progress(r.run_dir) for r in runs]
+    lines = [
+        f"{sweep.name}: {len(runs)} runs into {results_dir}: {progress.count('finished')} "
+        f"finished, {progress.count('continues')} to continue, {progress.count('new')} to start"
+    ]
+    if sweep.cost:
+        lines.append(f"cost: {sweep.cost}")
+    lines += [
+        f"  {r.name}" + ("" if p == "new" else f" ({p})")
+        for r, p in zip(runs, progress, strict=True)
+    ]
+    return "\n".join(lines)
 
 
 def run_sweep(
