@@ -312,6 +312,33 @@ def test_report_sets_the_papers_gdq_beside_both_gdq_estimators(tmp_path, capsys)
 
 
 # --------------------------------------------------------------------------- sweep files
+def test_protocol_hash_covers_what_runs_not_its_prose(tmp_path):
+    from torchrl_gdq.bench.protocol import protocol_sha256
+
+    text = (PROTOCOLS / "tiny.yaml").read_text()
+    data = yaml.safe_load(text)
+    first = tmp_path / "a.yaml"
+    first.write_text(text)
+    same = tmp_path / "b.yaml"  # reordered, uncommented, its cost measured and restated
+    same.write_text(yaml.safe_dump({**dict(reversed(data.items())),
+                                    "cost": "measured: 78 s", "description": "other words"}))  # fmt: skip
+    other = tmp_path / "c.yaml"  # one more env step per run is another protocol
+    other.write_text(yaml.safe_dump({**data, "base": {**data["base"], "total_frames": 257}}))
+    assert protocol_sha256(first) == protocol_sha256(same) != protocol_sha256(other)
+    assert load_sweep(same).protocol_sha256 == protocol_sha256(first)
+
+
+def test_sweeps_name_their_protocol_inside_its_repository(tmp_path, monkeypatch):
+    """A protocol of another clone (a frozen checkout) is named as in every clone."""
+    clone = tmp_path / "clone"
+    (clone / ".git").mkdir(parents=True)
+    (clone / "benchmarks").mkdir()
+    shutil.copy2(PROTOCOLS / "tiny.yaml", clone / "benchmarks" / "tiny.yaml")
+    monkeypatch.chdir(tmp_path)
+    assert load_sweep(clone / "benchmarks" / "tiny.yaml").protocol_file == "benchmarks/tiny.yaml"
+    assert load_sweep(PROTOCOLS / "tiny.yaml").protocol_file == "benchmarks/protocols/tiny.yaml"
+
+
 def test_protocols_plan_the_paper_runs():
     defaults = load_sweep(PROTOCOLS / "paper_defaults.yaml")
     full = load_sweep(PROTOCOLS / "paper_full.yaml")

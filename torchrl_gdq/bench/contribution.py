@@ -2,7 +2,7 @@
 
 A contribution folder, ``docs/results/<protocol>-<machine>/``, is the unit of contribution:
 
-- ``manifest.json``: the protocol's name, file and sha256, the package version and the one
+- ``manifest.json``: the protocol's name, file and sha256 (of what it runs), the package version and the one
   clean commit every run was made from, the torch and torchrl versions, the machine (CPU, GPU,
   cores), the seeds, the budget per run and the measured cost (:func:`manifest_of`);
 - ``sweep.yaml``: the resolved protocol, as the sweep wrote it;
@@ -26,12 +26,14 @@ from typing import Any
 import yaml
 
 from torchrl_gdq.bench.protocol import (
+    REPO,
     SweepError,
     load_sweep,
     plan_runs,
+    protocol_sha256,
+    repo_path,
     run_grid,
     run_name,
-    sha256_of,
     sweep_from_dict,
 )
 from torchrl_gdq.bench.provenance import gpu_model
@@ -57,7 +59,6 @@ REPORT_FILES = ("report.md", "marl_eval.json", "results.csv", "summary.csv")
 MANIFEST_KEYS = ("format", "protocol", "protocol_file", "protocol_sha256", "overrides",
                  "machines", "machine", "commit", "torchrl_gdq", "torch", "torchrl", "python",
                  "hardware", "seeds", "runs", "budget_per_run", "cost")  # fmt: skip
-_REPO = Path(__file__).resolve().parents[2]
 
 
 class ContributionError(ValueError):
@@ -69,18 +70,8 @@ def is_contribution(folder: str | Path) -> bool:
     return (Path(folder) / MANIFEST).is_file()
 
 
-def repo_path(path: str | Path) -> str:
-    """``path`` relative to the repository (or the working directory) when inside it, in
-    POSIX form: how a report and a manifest name a file, the same on every machine."""
-    path = Path(path).resolve()
-    for root in (_REPO, Path.cwd().resolve()):
-        if path.is_relative_to(root):
-            return path.relative_to(root).as_posix()
-    return path.as_posix()
-
-
 def _find(relative: str) -> Path | None:
-    for root in (_REPO, Path.cwd()):
+    for root in (REPO, Path.cwd()):
         if (root / relative).is_file():
             return root / relative
     return None
@@ -196,10 +187,10 @@ def check_contribution(folder: str | Path) -> list[str]:
     protocol = _find(manifest["protocol_file"]) if manifest["protocol_file"] else None
     if protocol is None:
         problems.append(f"protocol file {manifest['protocol_file']!r} not found in the repository")
-    elif sha256_of(protocol) != manifest["protocol_sha256"]:
+    elif protocol_sha256(protocol) != manifest["protocol_sha256"]:
         problems.append(
             f"protocol hash mismatch: {manifest['protocol_file']} has sha256 "
-            f"{sha256_of(protocol)[:12]}, the runs were made with {manifest['protocol_sha256'][:12]}"
+            f"{protocol_sha256(protocol)[:12]}, the runs were made with {manifest['protocol_sha256'][:12]}"
             " (the protocol changed since: rerun it)"
         )
     if manifest["overrides"] and _changes_protocol(protocol, manifest["overrides"]):

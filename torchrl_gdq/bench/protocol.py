@@ -27,6 +27,9 @@ optional overrides for particular axis values, and the greedy evaluation every r
 
 :func:`plan_runs` turns a :class:`SweepSpec` into one :class:`RunSpec` per run, each named
 ``<algo>-n<N>-s<seed>`` (``-<map>`` appended when the training map is not ``train``).
+A protocol's hash (:func:`protocol_sha256`, recorded with every sweep and contribution) covers
+what it runs, not its prose: ``description`` and ``cost`` can be corrected, or the cost
+measured and stated after the runs, without making the runs another protocol's.
 ``machines: pooled`` suits a protocol whose budget is in frames (a machine changes only the
 time a run takes); ``separate`` (the default) suits a time budget, where a faster machine
 trains further.
@@ -42,6 +45,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import itertools
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +55,7 @@ import yaml
 
 __all__ = [
     "AXES",
+    "REPO",
     "EvaluationSpec",
     "RunSpec",
     "SweepError",
@@ -59,7 +64,8 @@ __all__ = [
     "plan_runs",
     "run_grid",
     "run_name",
-    "sha256_of",
+    "protocol_sha256",
+    "repo_path",
     "sweep_from_dict",
 ]
 
@@ -245,7 +251,7 @@ def sweep_from_dict(data: dict[str, Any], overrides: Sequence[str] = ()) -> Swee
 
 def load_sweep(path: str | Path, overrides: Sequence[str] = ()) -> SweepSpec:
     """Read a sweep YAML file (``safe_load``) and apply ``key=value`` overrides; the spec
-    records the file (as given), its sha256 and the overrides (none when they only set what the
+    records the file (:func:`repo_path`), its :func:`protocol_sha256` and the overrides (none when they only set what the
     file says)."""
     path = Path(path)
     if not path.is_file():
@@ -259,7 +265,7 @@ def load_sweep(path: str | Path, overrides: Sequence[str] = ()) -> SweepSpec:
     spec = sweep_from_dict(data, overrides)
     if overrides and _same_sweep(spec, sweep_from_dict(data)):
         spec.overrides = []  # overrides that set what the file says: the protocol as it is
-    spec.protocol_file, spec.protocol_sha256 = path.as_posix(), sha256_of(path)
+    spec.protocol_file, spec.protocol_sha256 = repo_path(path), protocol_sha256(path)
     return spec
 
 
@@ -271,9 +277,37 @@ def _same_sweep(a: SweepSpec, b: SweepSpec) -> bool:
     return da == db
 
 
-def sha256_of(path: str | Path) -> str:
-    """The sha256 of a file's bytes, in hex."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+REPO = Path(__file__).resolve().parents[2]  # the repository root of an editable install
+
+
+def repo_path(path: str | Path) -> str:
+    """``path`` in POSIX form relative to the git work tree that holds it, else the package's
+    repository or the working directory: how sweeps, manifests and reports name a file, the
+    same on every machine and in every clone.
+
+    Example:
+        >>> repo_path(REPO / "benchmarks" / "protocols" / "tiny.yaml")
+        'benchmarks/protocols/tiny.yaml'
+    """
+    path = Path(path).resolve()
+    git_roots = [p for p in path.parents if (p / ".git").exists()]
+    for root in (*git_roots[:1], REPO, Path.cwd().resolve()):
+        if path.is_relative_to(root):
+            return path.relative_to(root).as_posix()
+    return path.as_posix()
+
+
+_PROSE_KEYS = ("description", "cost")  # what a protocol says of itself: not in its hash
+
+
+def protocol_sha256(path: str | Path) -> str:
+    """The sha256, in hex, of what a protocol file runs: its YAML mapping without the prose keys
+    ``description`` and ``cost``, as canonical JSON (comments and layout do not count either)."""
+    data = yaml.safe_load(Path(path).read_text())
+    if isinstance(data, dict):
+        data = {k: v for k, v in data.items() if k not in _PROSE_KEYS}
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def run_name(algo: str, n_robots: int, seed: int, map: str = "train") -> str:

@@ -51,8 +51,8 @@ evaluation:
 keep_checkpoints: last
 keep_final_buffer: false
 machines: pooled
-protocol_file: /work/sweep/repo/benchmarks/protocols/coop_nav_pettingzoo.yaml
-protocol_sha256: cbd02f6fc922b7056c9586e25095c7a92bcb3c9cef98fd07b3e843042dcacd32
+protocol_file: benchmarks/protocols/coop_nav_pettingzoo.yaml
+protocol_sha256: 20585d05ad52ab6dd67e2e0aac2578c85f75f01d061b2b90a2de072c63fc0fd5
 overrides:
 - axes.algo=[gdq_paper,qmix,vdn,iql]
 - axes.seed=[0,1,2,3,4]

@@ -50,8 +50,8 @@ evaluation:
 keep_checkpoints: last
 keep_final_buffer: false
 machines: pooled
-protocol_file: /work/sweep/repo/benchmarks/protocols/coop_nav_vmas.yaml
-protocol_sha256: cc585b1d442f593d00195f187c2f1f6cca7a6c6b7036708409a3f3dbfd118eae
+protocol_file: benchmarks/protocols/coop_nav_vmas.yaml
+protocol_sha256: 18d7e2940bafcf22d4d9572c0e7cf9503175e456c0544cf7679e0f07f96490b6
 overrides:
 - axes.algo=[gdq_paper,qmix,vdn,iql]
 - axes.seed=[0,1,2,3,4]

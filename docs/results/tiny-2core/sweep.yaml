@@ -45,5 +45,5 @@ keep_checkpoints: last
 keep_final_buffer: false
 machines: pooled
 protocol_file: benchmarks/protocols/tiny.yaml
-protocol_sha256: 7d0fb188f293876ef07f6fa4366ed890cb809fcb0f0deaaac7824913c88e3a6a
+protocol_sha256: b0ce64422fe216a47732a2d15384357dbb31e28fed6759f15277cea0edcd3def
 overrides: []
