@@ -413,12 +413,26 @@ def test_interrupted_sweep_resumes_and_skips(tmp_path, monkeypatch):
         init(self, *a, **k)
 
     monkeypatch.setattr(Trainer, "__init__", counting)
+    import torchrl_gdq.bench.run as run_module
+
+    read_state, reads = run_module._read_state, []
+
+    def earlier_attempt_of_1000s(run_dir):  # the checkpoint continued from says 1000 s more
+        state = read_state(run_dir)
+        if not reads and state is not None:
+            state["counters"]["train_time"] += 1000.0
+        reads.append(state)
+        return state
+
+    monkeypatch.setattr(run_module, "_read_state", earlier_attempt_of_1000s)
     second = run_sweep(sweep, tmp_path, workers=0, progress=False)
+    earlier = reads[0]["counters"]["train_time"]
     assert second.skipped == ["gdq-n2-s0"] and second.resumed == ["gdq-n2-s1"]
     assert second.started == [] and calls["init"] == 1  # one Trainer: the resumed one
     assert (done / "result.json").stat().st_mtime_ns == mtime
     after = json.loads((killed / "result.json").read_text())
     assert after["status"] == "resumed" and after["resumed_from"] == 128
+    assert after["wall_time_s"] > earlier > 1000.0  # the earlier attempt's training counts
     assert after["frames"] == before["frames"] == 256 and after["updates"] == before["updates"]
     # bit-exact resume: the same training metrics and the same unseen-map evaluation
     assert repr(after["train"]) == repr(before["train"])

@@ -106,8 +106,9 @@ def manifest_of(results_dir: str | Path, machine: str) -> dict[str, Any]:
     """The manifest of a sweep's results folder: what :func:`check_contribution` reads.
 
     The provenance comes from the runs' own ``result.json`` (each records the commit, the
-    versions and the machine it ran on); ``cost`` is measured: the sum and the largest of the
-    runs' training and wall times.
+    versions and the machine it ran on); ``cost`` is measured: the sum of the runs' training
+    times, and the sum and the largest of their wall times (of every attempt: a continued run
+    counts at least its whole training time).
     """
     results_dir = Path(results_dir)
     sweep = _sweep_of(results_dir)
@@ -122,6 +123,8 @@ def manifest_of(results_dir: str | Path, machine: str) -> dict[str, Any]:
         return values[0] if len(values) == 1 else values
 
     cfgs = [r["config"] for r in results]
+    # a run continued from a checkpoint trained in earlier attempts too: at least that long
+    walls = [max(r["wall_time_s"], r["train_time_s"]) for r in results]
     return {
         "format": MANIFEST_FORMAT,
         "protocol": sweep.name,
@@ -151,8 +154,8 @@ def manifest_of(results_dir: str | Path, machine: str) -> dict[str, Any]:
         "cost": {
             "runs": len(results),
             "train_time_s": round(sum(r["train_time_s"] for r in results), 1),
-            "wall_time_s": round(sum(r["wall_time_s"] for r in results), 1),
-            "max_wall_time_s": round(max(r["wall_time_s"] for r in results), 1),
+            "wall_time_s": round(sum(walls), 1),
+            "max_wall_time_s": round(max(walls), 1),
         },
     }
 

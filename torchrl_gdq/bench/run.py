@@ -93,6 +93,9 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
 def execute_run(spec: RunSpec) -> dict[str, Any]:
     """Train (or continue, or skip) one run, evaluate it greedily, write ``result.json``.
 
+    ``result.json``'s ``wall_time_s`` is this attempt's wall time plus the training time of the
+    earlier attempts up to the checkpoint it continued from.
+
     Returns:
         ``{"name", "status", "resumed_from"}`` with ``status`` one of ``skipped`` (it was
         finished), ``started``, ``resumed`` (continued from a checkpoint at ``resumed_from``
@@ -136,10 +139,12 @@ def _execute(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
     wall_start = time.perf_counter()
     state = _read_state(run_dir)
     resumed_from = None
+    earlier_train_time = 0.0  # what earlier attempts trained, up to the checkpoint continued
     from torchrl_gdq.train import Trainer
 
     if state is not None:
         check_same_config(spec, state["config"], "checkpoint")
+        earlier_train_time = float(state["counters"]["train_time"])
         if _training_done(cfg, state["counters"]):
             status = "evaluated"
         else:
@@ -188,7 +193,7 @@ def _execute(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
         "status": status,
         "resumed_from": resumed_from,
         "checkpoint": ckpt_name,
-        "wall_time_s": time.perf_counter() - wall_start,
+        "wall_time_s": time.perf_counter() - wall_start + earlier_train_time,
         "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "machine": machine_info(),
         "config": config_to_dict(cfg),
