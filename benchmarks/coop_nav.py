@@ -16,7 +16,8 @@ distance from the landmarks and collision % as mean ± std and IQM with 95 % boo
 the greedy evaluation and for the last 100 training episodes; the ordering of the algorithms;
 marl-eval JSON, CSV, learning curves; the command, machine and wall time per run. ``--publish
 ROOT`` makes a contribution folder per backend, ``ROOT/coop_nav_<backend>-<machine>`` (see
-``docs/contributing-results.md``). Extra ``key=value`` arguments change every
+``docs/contributing-results.md``; with ``--report-only`` it trains nothing, but first checks
+the finished runs against the protocol files and records them as they say today). Extra ``key=value`` arguments change every
 run (``algo.n_step=5``) or the sweep (``evaluation.steps=200``).
 """
 
@@ -242,12 +243,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     status = 0
-    if not args.report_only:
+    if not args.report_only or args.publish:  # publishing records the protocol as it is today
         for backend, sweep in sweeps.items():
+            if args.report_only and not (results / backend).is_dir():
+                continue
             print(f"{sweep.name}: {backend} into {results / backend}", flush=True)
             try:
                 summary = run_sweep(sweep, results / backend, workers=args.workers,
-                                    progress=not args.no_progress)  # fmt: skip
+                                    progress=not args.no_progress,
+                                    train=not args.report_only)  # fmt: skip
             except SweepError as err:
                 print(f"error: {err}", file=sys.stderr)
                 return 2

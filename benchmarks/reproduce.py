@@ -12,8 +12,10 @@ to ``runs/bench/paper_<protocol>/`` (one folder per run, resumable: rerun the sa
 an interruption) and the report to its ``report/`` folder. ``--publish ROOT`` copies the runs'
 data (no checkpoints) with a manifest and the report into the contribution folder
 ``ROOT/<protocol>-<machine>`` and says whether it is fit to commit (``torchrl-gdq report
---check``). Extra ``key=value`` arguments change the sweep, e.g. ``axes.seed=[0,1]`` or
-``total_frames=100000`` (a sweep with overrides is not publishable).
+--check``); with ``--report-only`` it trains nothing, but first checks the finished runs
+against the protocol file and records the protocol as the file says today. Extra
+``key=value`` arguments change the sweep, e.g. ``axes.seed=[0,1]`` or ``total_frames=100000``
+(a sweep with overrides is not publishable).
 """
 
 from __future__ import annotations
@@ -60,14 +62,19 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"{sweep.name}: {len(runs)} runs into {results}\ncost: {sweep.cost}")
     status = 0
-    if not args.report_only:
-        summary = run_sweep(
-            sweep,
-            results,
-            workers=args.workers,
-            ray_address=args.ray_address,
-            progress=not args.no_progress,
-        )
+    if not args.report_only or args.publish:  # publishing records the protocol as it is today
+        try:
+            summary = run_sweep(
+                sweep,
+                results,
+                workers=args.workers,
+                ray_address=args.ray_address,
+                progress=not args.no_progress,
+                train=not args.report_only,
+            )
+        except SweepError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
         for name, err in summary.failed.items():
             print(f"failed: {name}: {err}", file=sys.stderr)
         status = 0 if summary.ok else 1

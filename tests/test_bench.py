@@ -440,6 +440,13 @@ def test_interrupted_sweep_resumes_and_skips(tmp_path, monkeypatch):
     # a third call has nothing to do; a changed config is refused, not mixed in
     third = run_sweep(sweep, tmp_path, workers=0, progress=False)
     assert third.skipped == ["gdq-n2-s0", "gdq-n2-s1"]
+    # train=False runs nothing, and records the sweep anew (as before publishing)
+    (killed / "result.json").unlink()
+    (tmp_path / "sweep.yaml").write_text(yaml.safe_dump({"name": "an older record"}))
+    record = run_sweep(sweep, tmp_path, workers=0, progress=False, train=False)
+    assert record.skipped == ["gdq-n2-s0"] and not record.resumed and not record.started
+    assert not (killed / "result.json").exists()
+    assert yaml.safe_load((tmp_path / "sweep.yaml").read_text()) == sweep.to_dict()
     other = _tiny_sweep(algos=("gdq",), seeds=(0, 1), base={**TINY, "optim.lr": 0.01})
     with pytest.raises(SweepError, match="optim"):
         run_sweep(other, tmp_path, workers=0, progress=False)
@@ -547,7 +554,14 @@ def test_reproduce_script_dry_run_and_publish(tmp_path, capsys):
                                      "seed": [0, 1, 2]}}))  # fmt: skip
     argv = ["full", "--results", str(results), "--report-only", "--reps", "50",
             "--publish", str(tmp_path / "published"), "--machine", "box"]  # fmt: skip
-    assert reproduce.main(argv) == 1  # published, but not fit to commit: see below
+    # publishing records the protocol as its file says: runs of another config are refused
+    assert reproduce.main(argv) == 2
+    assert "its result.json was made with another config" in capsys.readouterr().err
+    assert not (tmp_path / "published").exists()
+    assert yaml.safe_load((results / "sweep.yaml").read_text())["name"] == "fixture"
+    from torchrl_gdq.bench.publish import publish_and_check
+
+    assert publish_and_check(results, tmp_path / "published", "box", reps=50) == 1  # see below
     dest = tmp_path / "published" / "fixture-box"
     for name in ("report.md", "marl_eval.json", "results.csv", "manifest.json", "sweep.yaml",
                  "gdq-n4-s0/result.json", "gdq-n4-s0/metrics.csv", "learning_curves.png"):  # fmt: skip

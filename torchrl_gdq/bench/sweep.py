@@ -211,6 +211,7 @@ def run_sweep(
     progress: bool = True,
     overrides: Sequence[str] = (),
     on_result: Callable[[dict[str, Any]], None] | None = None,
+    train: bool = True,
 ) -> SweepSummary:
     """Run every unfinished run of ``sweep`` into ``results_dir``; resumable.
 
@@ -225,6 +226,9 @@ def run_sweep(
         progress: show a tqdm bar of runs done / running / left.
         overrides: ``key=value`` overrides (as in :func:`sweep_from_dict`) when ``sweep`` is a path.
         on_result: called in this process with each run's outcome dict.
+        train: ``False`` runs nothing: it only checks the finished runs against the sweep and
+            records the sweep (``sweep.yaml``, with the protocol file's hash of today), as
+            before publishing runs made by an earlier sweep.
 
     Returns:
         a :class:`SweepSummary`; failed runs are listed with their error (their folders hold
@@ -236,7 +240,6 @@ def run_sweep(
     runs = plan_runs(spec, results_dir)
     lock = _lock(results_dir)
     try:
-        (results_dir / "sweep.yaml").write_text(yaml.safe_dump(spec.to_dict(), sort_keys=False))
         summary = SweepSummary(results_dir=results_dir, runs=[r.name for r in runs])
         pending = []
         for r in runs:
@@ -244,8 +247,11 @@ def run_sweep(
             if result.is_file():
                 check_same_config(r, json.loads(result.read_text())["config"], "result.json")
                 summary.skipped.append(r.name)
-            else:
+            elif train:
                 pending.append(r)
+        tmp = results_dir / ".sweep.yaml.tmp"  # only once every finished run is this sweep's
+        tmp.write_text(yaml.safe_dump(spec.to_dict(), sort_keys=False))
+        os.replace(tmp, results_dir / "sweep.yaml")
         bar = _Progress(len(runs), len(summary.skipped), progress)
         try:
             if ray_address:
