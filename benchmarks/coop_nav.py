@@ -17,8 +17,9 @@ the greedy evaluation and for the last 100 training episodes; the ordering of th
 marl-eval JSON, CSV, learning curves; the command, machine and wall time per run. ``--publish
 ROOT`` makes a contribution folder per backend, ``ROOT/coop_nav_<backend>-<machine>`` (see
 ``docs/contributing-results.md``; with ``--report-only`` it trains nothing, but first checks
-the finished runs against the protocol files and records them as they say today). Extra ``key=value`` arguments change every
-run (``algo.n_step=5``) or the sweep (``evaluation.steps=200``).
+the finished runs against the protocol files and records them as they say today). Extra
+``key=value`` arguments change every run (``algo.n_step=5``) or the sweep
+(``evaluation.steps=200``).
 """
 
 from __future__ import annotations

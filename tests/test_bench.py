@@ -320,8 +320,8 @@ def test_protocol_hash_covers_what_runs_not_its_prose(tmp_path):
     first = tmp_path / "a.yaml"
     first.write_text(text)
     same = tmp_path / "b.yaml"  # reordered, uncommented, its cost measured and restated
-    same.write_text(yaml.safe_dump({**dict(reversed(data.items())),
-                                    "cost": "measured: 78 s", "description": "other words"}))  # fmt: skip
+    restated = {**dict(reversed(data.items())), "cost": "78 s", "description": "other words"}
+    same.write_text(yaml.safe_dump(restated))
     other = tmp_path / "c.yaml"  # one more env step per run is another protocol
     other.write_text(yaml.safe_dump({**data, "base": {**data["base"], "total_frames": 257}}))
     assert protocol_sha256(first) == protocol_sha256(same) != protocol_sha256(other)

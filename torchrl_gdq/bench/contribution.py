@@ -2,8 +2,8 @@
 
 A contribution folder, ``docs/results/<protocol>-<machine>/``, is the unit of contribution:
 
-- ``manifest.json``: the protocol's name, file and sha256 (of what it runs), the package version and the one
-  clean commit every run was made from, the torch and torchrl versions, the machine (CPU, GPU,
+- ``manifest.json``: the protocol's name, file and sha256 (of what it runs), the package
+  version and the one clean commit every run was made from, the torch and torchrl versions, the machine (CPU, GPU,
   cores), the seeds, the budget per run and the measured cost (:func:`manifest_of`);
 - ``sweep.yaml``: the resolved protocol, as the sweep wrote it;
 - ``<run>/result.json`` and ``<run>/metrics.csv`` for every run the protocol plans: the final
@@ -190,11 +190,11 @@ def check_contribution(folder: str | Path) -> list[str]:
     protocol = _find(manifest["protocol_file"]) if manifest["protocol_file"] else None
     if protocol is None:
         problems.append(f"protocol file {manifest['protocol_file']!r} not found in the repository")
-    elif protocol_sha256(protocol) != manifest["protocol_sha256"]:
+    elif (today := protocol_sha256(protocol)) != manifest["protocol_sha256"]:
         problems.append(
-            f"protocol hash mismatch: {manifest['protocol_file']} has sha256 "
-            f"{protocol_sha256(protocol)[:12]}, the runs were made with {manifest['protocol_sha256'][:12]}"
-            " (the protocol changed since: rerun it)"
+            f"protocol hash mismatch: {manifest['protocol_file']} has sha256 {today[:12]}, the "
+            f"runs were made with {manifest['protocol_sha256'][:12]} (what it runs changed "
+            "since: rerun it)"
         )
     if manifest["overrides"] and _changes_protocol(protocol, manifest["overrides"]):
         problems.append(f"made with overrides {manifest['overrides']}: a contribution runs the "

@@ -251,8 +251,8 @@ def sweep_from_dict(data: dict[str, Any], overrides: Sequence[str] = ()) -> Swee
 
 def load_sweep(path: str | Path, overrides: Sequence[str] = ()) -> SweepSpec:
     """Read a sweep YAML file (``safe_load``) and apply ``key=value`` overrides; the spec
-    records the file (:func:`repo_path`), its :func:`protocol_sha256` and the overrides (none when they only set what the
-    file says)."""
+    records the file (:func:`repo_path`), its :func:`protocol_sha256` and the overrides (none
+    when they only set what the file says)."""
     path = Path(path)
     if not path.is_file():
         raise SweepError(f"sweep file {str(path)!r} does not exist")

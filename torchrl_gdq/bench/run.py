@@ -40,7 +40,8 @@ _IGNORED_IN_COMPARISON = ("logging", "threads", "device")
 
 
 def run_progress(run_dir: str | Path) -> str:
-    """Where a run folder stands: ``"finished"``, ``"continues"`` (it has a checkpoint) or ``"new"``."""
+    """Where a run folder stands: ``"finished"``, ``"continues"`` (from its checkpoint) or
+    ``"new"``."""
     run_dir = Path(run_dir)
     if (run_dir / RESULT_FILE).is_file():
         return "finished"
