@@ -3,8 +3,9 @@
 A contribution folder, ``docs/results/<protocol>-<machine>/``, is the unit of contribution:
 
 - ``manifest.json``: the protocol's name, file and sha256 (of what it runs), the package
-  version and the one clean commit every run was made from, the torch and torchrl versions, the machine (CPU, GPU,
-  cores), the seeds, the budget per run and the measured cost (:func:`manifest_of`);
+  version and the one clean commit every run was made from, the torch and torchrl versions,
+  the machine (CPU, GPU, cores), the seeds, the budget per run and the measured cost
+  (:func:`manifest_of`);
 - ``sweep.yaml``: the resolved protocol, as the sweep wrote it;
 - ``<run>/result.json`` and ``<run>/metrics.csv`` for every run the protocol plans: the final
   greedy evaluation, the end-of-training metrics and the learning curve (no checkpoints);
