@@ -15,13 +15,13 @@ description: >-
   levelling off (N = 2: 300k env steps, N = 4: 400k, N = 8: 600k), then evaluated greedily on
   the unseen `test` map with the same goal sequence for every run (1000 steps x 8 envs).
 cost: >-
-  Estimated, not measured: 75 runs, 1.3M env steps for each algorithm and seed. At the env
-  steps per second that the learning-speed runs measured with two runs at a time on a 2-core
-  AMD EPYC at 1 torch thread (~1.25k at N = 2, ~1.1k at N = 4, ~0.5k at N = 8) that is ~240 s,
-  ~360 s and ~1200 s of training per run, ~40 s more each for start-up, checkpoints and the
-  evaluation: ~16 run-hours, ~8 h with --workers 2 on 2 cores. The report states the measured
-  wall time. Disk: ~0.5 GB per running N = 8 run (the replay buffer in its checkpoint), a few
-  MB per finished run.
+  Measured for seed 0 of every algorithm on a 2-core AMD EPYC (Zen 3), two runs at a time, 1
+  torch thread each: training 281-334 s per run at N = 2 (300k env steps, 0.9-1.07k/s),
+  515-680 s at N = 4 (400k, 590-780/s) and 923-1749 s at N = 8 (600k, 340-650/s; QMIX the
+  slowest, IQL the fastest), ~10 s more each for start-up, checkpoints and the evaluation:
+  ~3.2 run-hours per seed, ~16 run-hours for the 75 runs, ~8 h with --workers 2 on 2 cores.
+  Disk: ~0.5 GB per running N = 8 run (the replay buffer in its checkpoint), a few MB per
+  finished run.
 base:
   env.name: navigation
   logging.interval_frames: 5000
