@@ -254,7 +254,7 @@ def run_sweep(
         os.replace(tmp, results_dir / "sweep.yaml")
         bar = _Progress(len(runs), len(summary.skipped), progress)
         try:
-            if ray_address and pending:  # nothing to train: no Ray
+            if ray_address and pending:  # Ray only when there is something to train
                 _run_ray(pending, ray_address, workers, bar, summary, on_result)
             elif workers <= 0:
                 _run_inline(pending, bar, summary, on_result)
