@@ -541,6 +541,103 @@ def test_workers_of_a_killed_sweep_stop(tmp_path):
         sweep.stdout.close()
 
 
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL")
+def test_a_killed_sweeps_training_worker_leaves_a_checkpoint(tmp_path):
+    """The sweep is SIGKILLed while its worker trains a run that writes no interval
+    checkpoint: the worker still stops with a checkpoint the next sweep continues from."""
+    script = tmp_path / "pool.py"
+    script.write_text(
+        "import multiprocessing, os, sys, time\n"
+        "from concurrent.futures import ProcessPoolExecutor\n"
+        "from torchrl_gdq.bench.sweep import _in_worker, _init_worker\n"
+        "def train(run_dir, overrides):\n"
+        "    from torchrl_gdq.train import Trainer, load_config\n"
+        "    Trainer(load_config(overrides=overrides), run_dir).train()\n"
+        "if __name__ == '__main__':\n"
+        "    ctx = multiprocessing.get_context('spawn')\n"
+        "    pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker)\n"
+        "    print(pool.submit(os.getpid).result(), flush=True)\n"
+        "    pool.submit(_in_worker, train, sys.argv[1], sys.argv[2:])\n"
+        "    time.sleep(600)\n"
+    )
+    run = tmp_path / "run"
+    overrides = ["env.n_robots=2", "env.num_envs=4", "frames_per_batch=64",
+                 "total_frames=10000000", "checkpoint.interval_frames=0", "logging.progress=false",
+                 "logging.interval_frames=128", "logging.backends=[csv]", "model.num_cells=[32]",
+                 "replay.warmup_frames=128", "replay.batch_size=32"]  # fmt: skip
+    sweep = subprocess.Popen([sys.executable, str(script), str(run), *overrides],
+                             stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        worker = int(sweep.stdout.readline())
+        deadline = time.monotonic() + 120
+        while not (run / "metrics.csv").is_file() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert (run / "metrics.csv").is_file(), "the run did not start"
+        assert not (run / "latest").exists()
+        sweep.send_signal(signal.SIGKILL)
+        sweep.wait(10)
+        deadline = time.monotonic() + 30
+        while _alive(worker) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not _alive(worker), "the worker outlived its sweep"
+    finally:
+        sweep.kill()
+        sweep.stdout.close()
+    from torchrl_gdq.train import Trainer
+
+    resumed = Trainer.resume(run)
+    try:
+        assert resumed.frames >= 128 and resumed.final_eval is None
+    finally:
+        resumed.close()
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+def test_ctrl_c_stops_a_sweep_with_a_checkpoint_per_run_in_training(tmp_path):
+    """Ctrl-C (SIGINT to the sweep's process group) while a run trains: the sweep exits 130
+    with one line once its worker has written the run's checkpoint, and leaves no process."""
+    protocol = yaml.safe_load((ROOT / "benchmarks" / "protocols" / "tiny.yaml").read_text())
+    protocol["base"].update({"total_frames": 10_000_000, "checkpoint.interval_frames": 0})
+    protocol["axes"] = {"algo": ["gdq"], "n_robots": [2], "seed": [0]}
+    (tmp_path / "p.yaml").write_text(yaml.safe_dump(protocol))
+    run = tmp_path / "res" / "gdq-n2-s0"
+    cmd = [sys.executable, "-m", "torchrl_gdq.cli", "bench", str(tmp_path / "p.yaml"),
+           "--results", str(tmp_path / "res"), "--workers", "1", "--no-progress"]  # fmt: skip
+    sweep = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while not (run / "metrics.csv").is_file() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert (run / "metrics.csv").is_file(), "the run did not start"
+        os.killpg(sweep.pid, signal.SIGINT)
+        err = sweep.communicate(timeout=60)[1]
+    finally:
+        if sweep.poll() is None:
+            os.killpg(sweep.pid, signal.SIGKILL)
+    assert sweep.returncode == 130, err
+    assert "sweep stopped; each run in training wrote a checkpoint" in err
+
+    def group_alive() -> bool:
+        try:
+            os.killpg(sweep.pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+
+    deadline = time.monotonic() + 15
+    while group_alive() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not group_alive(), "a process of the sweep outlived it"
+    from torchrl_gdq.train import Trainer
+
+    resumed = Trainer.resume(run)
+    try:
+        assert resumed.frames > 0 and resumed.final_eval is None
+    finally:
+        resumed.close()
+
+
 @needs_rliable
 def test_reproduce_script_dry_run_and_publish(tmp_path, capsys):
     spec = importlib.util.spec_from_file_location("reproduce", ROOT / "benchmarks" / "reproduce.py")

@@ -3,13 +3,19 @@
 from __future__ import annotations
 
 import math
+import os
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 import torch
 
 from torchrl_gdq.cli import main as cli_main
-from torchrl_gdq.train import NonFiniteLossError, Trainer, load_config
+from torchrl_gdq.train import NonFiniteLossError, Trainer, TrainingInterrupted, load_config
 from torchrl_gdq.train.checkpoint import CheckpointError
+from torchrl_gdq.train.trainer import _StopRequests
 
 ALGOS = ["gdq", "iql", "vdn", "qmix"]
 
@@ -140,6 +146,93 @@ def test_resume_is_bit_exact(tmp_path):
     sample_a = straight.buffer.sampler._sum_tree.query(0, len(straight.buffer))
     sample_b = resumed.buffer.sampler._sum_tree.query(0, len(resumed.buffer))
     assert sample_a == sample_b
+
+
+def _wait_for(predicate, timeout_s: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate() and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
+def test_stop_requests_first_signal_asks_a_second_ctrl_c_stops_at_once():
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    with _StopRequests() as stop:
+        assert stop.signum is None
+        os.kill(os.getpid(), signal.SIGTERM)
+        _wait_for(lambda: stop.signum is not None)
+        assert stop.signum == signal.SIGTERM
+        os.kill(os.getpid(), signal.SIGTERM)  # ignored: the stop is under way
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            _wait_for(lambda: False, 2.0)
+        assert stop.signum == signal.SIGTERM
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+def test_ctrl_c_mid_batch_checkpoints_and_the_resumed_run_is_bit_exact(tmp_path, monkeypatch):
+    """Ctrl-C while the 5th batch is being collected: the batch is finished (its updates
+    included), a checkpoint at 320 frames is written, and the resumed run ends exactly as one
+    that ran straight through."""
+    cfg = _cfg(*NAV, "algo=gdq")
+    straight = Trainer(cfg, tmp_path / "straight")
+    straight.train()
+
+    stopped = Trainer(cfg, tmp_path / "stopped")
+    add = stopped.metrics.add
+
+    def add_then_interrupt(batch):
+        add(batch)
+        if stopped.frames == 320:
+            os.kill(os.getpid(), signal.SIGINT)
+            _wait_for(lambda: False, 0.05)  # the handler has run
+
+    monkeypatch.setattr(stopped.metrics, "add", add_then_interrupt)
+    with pytest.raises(TrainingInterrupted) as stop:
+        stopped.train()
+    assert stop.value.signum == signal.SIGINT and stop.value.frames == 320
+    assert stop.value.checkpoint == tmp_path / "stopped" / "ckpt-0000000320"
+    assert "torchrl-gdq resume" in str(stop.value)
+    assert stopped.updates == 2 * 3 and stopped.final_eval is None  # batches 3, 4 and 5
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+    resumed = Trainer.resume(tmp_path / "stopped")
+    assert resumed.frames == 320
+    resumed.train()
+    a, b = _weights(straight), _weights(resumed)
+    assert all(torch.equal(a[k], b[k]) for k in a), "the resumed run drifted"
+    rows = [{k: repr(v) for k, v in r.items() if k not in ("time_s", "fps")} for r in
+            resumed.history]  # fmt: skip
+    assert rows == [{k: repr(v) for k, v in r.items() if k not in ("time_s", "fps")}
+                    for r in straight.history]  # fmt: skip
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+def test_cli_sigterm_to_the_process_group_leaves_a_checkpoint(tmp_path):
+    """``kill -TERM -<pgid>`` reaches the learner and its collector process at once: the
+    command still writes a checkpoint of the batch boundary it stopped at, exits with 143
+    and names the command that continues."""
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "torchrl_gdq.cli", "train", *TINY, *NAV, "collector_processes=1",
+           "total_frames=10000000", "checkpoint.interval_frames=0", f"logging.run_dir={tmp_path}",
+           "logging.run_name=run"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
+    try:
+        _wait_for(lambda: (run / "metrics.csv").is_file() or proc.poll() is not None, 120)
+        assert proc.poll() is None, proc.stderr.read()
+        os.killpg(proc.pid, signal.SIGTERM)
+        err = proc.communicate(timeout=120)[1]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "stopped by SIGTERM at frame" in err and f"torchrl-gdq resume {run}" in err
+    frames = int(err.split("stopped by SIGTERM at frame ")[1].split(":")[0])
+    resumed = Trainer.resume(run)
+    try:
+        assert resumed.frames == frames >= 128 and resumed.final_eval is None
+    finally:
+        resumed.close()
 
 
 def test_gdq_without_its_estimator_share_trains_exactly_as_iql(tmp_path):

@@ -131,6 +131,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     except SweepError as err:
         print(f"torchrl-gdq: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(
+            "torchrl-gdq: sweep stopped; each run in training wrote a checkpoint, and the same "
+            "command continues the sweep",
+            file=sys.stderr,
+        )
+        return 130
     print(
         f"{len(summary.runs)} runs: {len(summary.skipped)} already finished, "
         f"{len(summary.started)} started, {len(summary.resumed)} resumed, "
@@ -289,6 +296,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("WANDB_MODE", "offline")
     args = _parser().parse_args(argv)
     from torchrl_gdq.envs.maps import MapError
+    from torchrl_gdq.train import TrainingInterrupted
     from torchrl_gdq.train.checkpoint import CheckpointError
     from torchrl_gdq.train.config import ConfigError
     from torchrl_gdq.train.run_folder import RunFolderError
@@ -299,6 +307,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = " ".join(str(err).split())  # one line, whatever the message holds
         print(f"torchrl-gdq: error: {message}", file=sys.stderr)
         return 2
+    except TrainingInterrupted as stop:
+        print(f"torchrl-gdq: {stop}", file=sys.stderr)
+        return 128 + stop.signum  # the shell's status of a process ended by that signal
 
 
 if __name__ == "__main__":  # pragma: no cover

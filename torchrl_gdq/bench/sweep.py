@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import sys
 import threading
@@ -65,6 +66,7 @@ __all__ = [
     "sweep_from_dict",
 ]
 
+STOP_GRACE_S = 120.0  # a stopped worker's time to write its run's checkpoint (N = 8: ~0.5 GB)
 RAY_RETRIES = 2  # a Ray task whose worker died runs again: it continues from the last checkpoint
 
 
@@ -85,17 +87,26 @@ class SweepSummary:
         return not self.failed
 
 
-def _exit_with_parent(poll_s: float = 1.0) -> None:
-    """End this process within ``poll_s`` of its parent's death (``kill``, out of memory).
+_PARENT_GONE = threading.Event()
+
+
+def _exit_with_parent(poll_s: float = 1.0, grace_s: float = STOP_GRACE_S) -> None:
+    """Stop this process within ``poll_s`` of its parent's death (``kill``, out of memory).
 
     Otherwise a worker of a killed sweep trains on to the end of its run, on a core that the
-    next sweep counts as free, into a run folder that the next sweep takes over.
+    next sweep counts as free, into a run folder that the next sweep takes over. The worker
+    gets SIGTERM, so a run in training ends with a checkpoint
+    (:class:`~torchrl_gdq.train.TrainingInterrupted`) and :func:`_in_worker` then exits;
+    ``grace_s`` later it exits regardless.
     """
     parent = os.getppid()
 
     def watch() -> None:
         while os.getppid() == parent:
             time.sleep(poll_s)
+        _PARENT_GONE.set()
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(grace_s)
         os._exit(1)
 
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
@@ -111,6 +122,18 @@ def _init_worker() -> None:
 
     torch.set_num_threads(1)
     torch.set_num_interop_threads(1)
+
+
+def _in_worker(fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)`` in a sweep's worker process. The worker exits after it when a signal
+    stopped it (its run wrote a checkpoint) or its sweep is gone: it takes no other run."""
+    try:
+        return fn(*args)
+    except KeyboardInterrupt:  # TrainingInterrupted, Ctrl-C
+        os._exit(1)
+    finally:
+        if _PARENT_GONE.is_set():
+            os._exit(1)
 
 
 def _ray_execute(spec: RunSpec) -> dict[str, Any]:
@@ -307,7 +330,7 @@ def _run_local(pending: list[RunSpec], workers: int, bar, summary, on_result) ->
             while queue or in_flight:
                 while queue and len(in_flight) < workers and not broken:
                     spec = queue.pop(0)
-                    in_flight[pool.submit(execute_run, spec)] = spec
+                    in_flight[pool.submit(_in_worker, execute_run, spec)] = spec
                     bar.start()
                 if not in_flight:
                     break
@@ -331,7 +354,12 @@ def _run_local(pending: list[RunSpec], workers: int, bar, summary, on_result) ->
             running = list((getattr(pool, "_processes", None) or {}).values())  # private
             pool.shutdown(wait=False, cancel_futures=True)
             for proc in running:
-                proc.terminate()
+                proc.terminate()  # SIGTERM: a run in training writes a checkpoint, then stops
+            deadline = time.monotonic() + STOP_GRACE_S
+            for proc in running:
+                proc.join(max(0.0, deadline - time.monotonic()))
+                if proc.is_alive():
+                    proc.kill()
             raise
         pool.shutdown(wait=True)
 

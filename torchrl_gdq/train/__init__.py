@@ -3,7 +3,7 @@
 from torchrl_gdq.train.checkpoint import CheckpointError, load_checkpoint
 from torchrl_gdq.train.config import ConfigError, TrainConfig, load_config
 from torchrl_gdq.train.evaluate import evaluate, evaluate_checkpoint, load_policy
-from torchrl_gdq.train.trainer import NonFiniteLossError, Trainer
+from torchrl_gdq.train.trainer import NonFiniteLossError, Trainer, TrainingInterrupted
 
 __all__ = [
     "CheckpointError",
@@ -11,6 +11,7 @@ __all__ = [
     "NonFiniteLossError",
     "TrainConfig",
     "Trainer",
+    "TrainingInterrupted",
     "evaluate",
     "evaluate_checkpoint",
     "load_checkpoint",

@@ -10,6 +10,8 @@ import contextlib
 import functools
 import math
 import random
+import signal
+import threading
 import time
 import weakref
 from pathlib import Path
@@ -37,7 +39,7 @@ from torchrl_gdq.train.nstep import NStepBuilder
 from torchrl_gdq.train.replay_state import read_replay, restore_replay, save_replay
 from torchrl_gdq.train.run_folder import RunFolder
 
-__all__ = ["Trainer", "NonFiniteLossError"]
+__all__ = ["Trainer", "NonFiniteLossError", "TrainingInterrupted"]
 
 CHECKPOINT_FORMAT = 1
 # what Trainer.resume reads from a checkpoint's state.pt
@@ -75,6 +77,69 @@ class NonFiniteLossError(FloatingPointError):
     """
 
 
+class TrainingInterrupted(KeyboardInterrupt):
+    """Training stopped on SIGINT or SIGTERM; a checkpoint of the state at the stop was written.
+
+    :meth:`Trainer.train` installs the stop: the first SIGINT (Ctrl-C) or SIGTERM (``kill``, a
+    batch scheduler's preemption) ends training after the batch under way, writes a
+    checkpoint and raises this; ``Trainer.resume`` (``torchrl-gdq resume RUN``) continues from
+    it. A second Ctrl-C stops at once (the previous checkpoint stays); a second SIGTERM is
+    ignored while the checkpoint is written.
+
+    Attributes:
+        signum: the signal (``signal.SIGINT`` or ``signal.SIGTERM``).
+        frames: env frames trained when training stopped.
+        checkpoint: the checkpoint folder written.
+
+    Examples:
+        >>> import signal
+        >>> err = TrainingInterrupted(signal.SIGTERM, 4096, "runs/r/ckpt-0000004096")
+        >>> print(err)
+        stopped by SIGTERM at frame 4096: checkpoint runs/r/ckpt-0000004096 written; `torchrl-gdq resume runs/r` continues the run
+    """
+
+    def __init__(self, signum: int, frames: int, checkpoint: str | Path) -> None:
+        self.signum, self.frames, self.checkpoint = int(signum), int(frames), Path(checkpoint)
+        super().__init__(
+            f"stopped by {signal.Signals(self.signum).name} at frame {self.frames}: checkpoint "
+            f"{self.checkpoint} written; `torchrl-gdq resume {self.checkpoint.parent}` "
+            "continues the run"
+        )
+
+    def __reduce__(self):  # it crosses process boundaries (sweep workers)
+        return type(self), (self.signum, self.frames, self.checkpoint)
+
+
+class _StopRequests:
+    """While entered (main thread only): SIGINT and SIGTERM ask training to stop.
+
+    ``signum`` is the first signal received, ``None`` before one. A second SIGINT raises
+    ``KeyboardInterrupt`` at once; a second SIGTERM is ignored. The previous handlers come
+    back on exit."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _StopRequests:
+        if threading.current_thread() is threading.main_thread():
+            for s in self.SIGNALS:
+                self._previous[s] = signal.signal(s, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.signum is None:
+            self.signum = signum
+        elif signum == signal.SIGINT:
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc: Any) -> None:
+        for s, handler in self._previous.items():  # None: installed outside Python
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+
+
 class Trainer:
     """One training run of ``cfg`` in ``run_dir``.
 
@@ -83,7 +148,8 @@ class Trainer:
     n-step builder, a torchrl ``Collector``, the task metrics and the run logger; writes
     ``config.yaml``. :meth:`train` runs until ``total_frames`` or ``time_budget_s``, then
     evaluates greedily on ``eval.map`` and writes a checkpoint; :meth:`resume` continues a run
-    bit for bit.
+    bit for bit. SIGINT or SIGTERM during training ends it with a checkpoint
+    (:class:`TrainingInterrupted`).
 
     Everything checkable is checked before anything is built or written
     (:func:`~torchrl_gdq.train.config.check_runnable`: device, maps); the run folder is then
@@ -159,6 +225,7 @@ class Trainer:
         )
         self.metrics = make_task_metrics(cfg.env.name, cfg.env.n_robots)
         self.last_log = self.last_eval = self.last_ckpt = 0
+        self.update_stats: list[dict[str, torch.Tensor]] = []  # the updates since the last log row
         self.history: list[dict[str, float]] = []
         self.eval_history: list[dict[str, float]] = []
         self.final_eval: dict[str, float] | None = None  # set when the run has finished
@@ -226,6 +293,7 @@ class Trainer:
                 "beta": self._beta(),
             },
             "history": self.history,
+            "update_stats": list(self.update_stats),
             "eval_history": self.eval_history,
             "final_eval": self.final_eval,
             "rng": {
@@ -259,6 +327,7 @@ class Trainer:
             c["last_ckpt"],
         )
         self.history = list(state["history"])
+        self.update_stats = list(state.get("update_stats", []))
         self.eval_history = list(state["eval_history"])
         self.final_eval = state.get("final_eval")
         if replay is not None:
@@ -339,6 +408,11 @@ class Trainer:
     def train(self) -> dict[str, Any]:
         """Run until ``total_frames`` or ``time_budget_s``; return the final summary.
 
+        Raises:
+            TrainingInterrupted: SIGINT or SIGTERM arrived during training; the batch under
+                way was finished and a checkpoint written (the final evaluation is left to
+                the resumed run).
+
         A finished run (resumed after its final checkpoint) returns that summary at once:
         no batch is collected and nothing is written. The run folder is released at the end."""
         try:
@@ -351,52 +425,78 @@ class Trainer:
     def _train(self) -> None:
         cfg = self.cfg
         bar = _progress(cfg, self.frames)
-        update_stats: list[dict[str, torch.Tensor]] = []
         t_start = time.perf_counter() - self.train_time
-        try:
-            for batch in [] if self._done() else self.collector:
-                n = batch.numel()
-                self.frames += n
-                self.explorer.step(n)
-                self.metrics.add(batch)
-                transitions = self.nstep(batch)
-                if transitions.shape[0]:  # n-step windows longer than a batch fill up first
-                    self.buffer.extend(transitions.to(self.device))
-                if len(self.buffer) >= max(cfg.replay.warmup_frames, cfg.replay.batch_size):
-                    self._anneal_beta()
-                    for _ in range(cfg.optim.updates_per_batch):
-                        update_stats.append(self._update())
-                if self.asynchronous:
-                    self.collector.update_policy_weights_()
-                self.train_time = time.perf_counter() - t_start
-                done = self._done()
-                if self.frames - self.last_log >= cfg.logging.interval_frames or done:
-                    self._log(update_stats, bar)
-                    update_stats = []
-                if cfg.eval.interval_frames and (
-                    self.frames - self.last_eval >= cfg.eval.interval_frames
-                ):
-                    self.run_eval()
-                if (
-                    cfg.checkpoint.interval_frames
-                    and self.frames - self.last_ckpt >= cfg.checkpoint.interval_frames
-                    and not done  # the final checkpoint follows, under the same name
-                ):
-                    self.last_ckpt = self.frames
-                    self.save()
+        with _StopRequests() as stop:
+            try:
+                self._collect(stop, bar, t_start)
+            finally:
                 if bar is not None:
-                    bar.update(n)
-                if done:
-                    break
-        finally:
-            if bar is not None:
-                bar.close()
-            if self.asynchronous:
-                self.collector.shutdown()
+                    bar.close()
+                if self.asynchronous:
+                    self.collector.shutdown()
+            if stop.signum is not None:
+                raise TrainingInterrupted(stop.signum, self.frames, self.save())
         self.final_eval = {k: float(v) for k, v in self.run_eval(gif=cfg.eval.gif).items()}
         self.last_ckpt = self.frames
         self.save()
         self.logger.finish()
+
+    def _batches(self, stop: _StopRequests):
+        """The collector's batches until training is done or a stop is requested.
+
+        A collector process stopped by the same signal (Ctrl-C reaches the whole process
+        group) makes the collector raise; with a stop requested that ends the batches too: the
+        learner's state is whole at every batch boundary."""
+        if self._done():
+            return
+        batches = iter(self.collector)
+        while stop.signum is None:
+            try:
+                batch = next(batches)
+            except StopIteration:
+                return
+            except Exception:
+                if stop.signum is None:
+                    raise
+                return
+            yield batch
+
+    def _collect(self, stop: _StopRequests, bar: Any, t_start: float) -> None:
+        cfg = self.cfg
+        for batch in self._batches(stop):
+            n = batch.numel()
+            self.frames += n
+            self.explorer.step(n)
+            self.metrics.add(batch)
+            transitions = self.nstep(batch)
+            if transitions.shape[0]:  # n-step windows longer than a batch fill up first
+                self.buffer.extend(transitions.to(self.device))
+            if len(self.buffer) >= max(cfg.replay.warmup_frames, cfg.replay.batch_size):
+                self._anneal_beta()
+                for _ in range(cfg.optim.updates_per_batch):
+                    self.update_stats.append(self._update())
+            if self.asynchronous:
+                self.collector.update_policy_weights_()
+            self.train_time = time.perf_counter() - t_start
+            done = self._done()
+            if self.frames - self.last_log >= cfg.logging.interval_frames or done:
+                self._log(self.update_stats, bar)
+                self.update_stats = []
+            if cfg.eval.interval_frames and (
+                self.frames - self.last_eval >= cfg.eval.interval_frames
+            ):
+                self.run_eval()
+            if (
+                cfg.checkpoint.interval_frames
+                and self.frames - self.last_ckpt >= cfg.checkpoint.interval_frames
+                and not done  # the final checkpoint follows, under the same name
+            ):
+                self.last_ckpt = self.frames
+                self.save()
+            if bar is not None:
+                bar.update(n)
+            if done:
+                break
 
     def _log(self, update_stats: list[dict[str, torch.Tensor]], bar: Any) -> None:
         self.last_log = self.frames
