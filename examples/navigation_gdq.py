@@ -10,7 +10,8 @@ overridden on the command line::
     python examples/navigation_gdq.py --quick               # a 20-second smoke run
 
 Outputs go to ``runs/<name>/``: config.yaml, metrics.csv, eval.csv, learning_curve.png,
-diagnostics.png, eval.gif and checkpoints (``torchrl-gdq resume runs/<name>`` continues).
+diagnostics.png, eval.gif and checkpoints (``torchrl-gdq resume runs/<name>`` continues; Ctrl-C
+stops training with a checkpoint).
 ``python docs/_scripts/make_pictures.py --run runs/<name>`` draws the README's animation of the
 trained robots on the unseen map and copies the run's learning curve.
 """
@@ -19,12 +20,19 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 
 os.environ.setdefault("WANDB_MODE", "offline")
 
 from torchrl_gdq.cli import format_table  # noqa: E402
-from torchrl_gdq.train import Trainer, builders, evaluate, load_config  # noqa: E402
+from torchrl_gdq.train import (  # noqa: E402
+    Trainer,
+    TrainingInterrupted,
+    builders,
+    evaluate,
+    load_config,
+)
 from torchrl_gdq.train.run_folder import default_run_name  # noqa: E402
 
 DEFAULTS = ["algo=gdq", "env.n_robots=4", "time_budget_s=180", "total_frames=2000000"]
@@ -59,7 +67,11 @@ def main() -> None:
     )
     trainer = Trainer(cfg, run_dir)
     before = greedy_scores(trainer)
-    trainer.train()
+    try:
+        trainer.train()
+    except TrainingInterrupted as stop:  # Ctrl-C: a checkpoint of where it stopped was written
+        print(stop, file=sys.stderr)
+        sys.exit(128 + stop.signum)
     after = greedy_scores(trainer)
     rows = {}
     for label in before:
