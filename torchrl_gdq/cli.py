@@ -310,6 +310,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except TrainingInterrupted as stop:
         print(f"torchrl-gdq: {stop}", file=sys.stderr)
         return 128 + stop.signum  # the shell's status of a process ended by that signal
+    except KeyboardInterrupt:  # outside training (an evaluation): nothing half-written stays
+        print("torchrl-gdq: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover
