@@ -13,13 +13,12 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
-from conftest import needs_rliable, rliable_missing
+from conftest import needs_rliable, rliable_missing, wait_until
 
 from torchrl_gdq.bench.sweep import (
     SweepError,
@@ -512,39 +511,10 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL")
-def test_workers_of_a_killed_sweep_stop(tmp_path):
-    """A sweep's worker process exits soon after its sweep is killed; it does not train on."""
-    script = tmp_path / "pool.py"
-    script.write_text(
-        "import multiprocessing, os, time\n"
-        "from concurrent.futures import ProcessPoolExecutor\n"
-        "from torchrl_gdq.bench.sweep import _init_worker\n"
-        "if __name__ == '__main__':\n"
-        "    ctx = multiprocessing.get_context('spawn')\n"
-        "    pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker)\n"
-        "    print(pool.submit(os.getpid).result(), flush=True)\n"
-        "    pool.submit(time.sleep, 120)  # a long run\n"
-        "    time.sleep(120)\n"
-    )
-    sweep = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
-    try:
-        worker = int(sweep.stdout.readline())
-        assert _alive(worker)
-        sweep.send_signal(signal.SIGKILL)
-        sweep.wait(10)
-        deadline = time.monotonic() + 15
-        while _alive(worker) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert not _alive(worker), "the worker outlived its sweep"
-    finally:
-        sweep.kill()
-        sweep.stdout.close()
-
-
-@pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL")
-def test_a_killed_sweeps_training_worker_leaves_a_checkpoint(tmp_path):
-    """The sweep is SIGKILLed while its worker trains a run that writes no interval
-    checkpoint: the worker still stops with a checkpoint the next sweep continues from."""
+def test_a_killed_sweeps_workers_stop_and_a_training_one_leaves_a_checkpoint(tmp_path):
+    """The sweep is SIGKILLed while one worker sleeps and the other trains a run that writes no
+    interval checkpoint: both exit soon after (neither trains on), and the run has a
+    checkpoint the next sweep continues from."""
     script = tmp_path / "pool.py"
     script.write_text(
         "import multiprocessing, os, sys, time\n"
@@ -555,9 +525,10 @@ def test_a_killed_sweeps_training_worker_leaves_a_checkpoint(tmp_path):
         "    Trainer(load_config(overrides=overrides), run_dir).train()\n"
         "if __name__ == '__main__':\n"
         "    ctx = multiprocessing.get_context('spawn')\n"
-        "    pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker)\n"
-        "    print(pool.submit(os.getpid).result(), flush=True)\n"
-        "    pool.submit(_in_worker, train, sys.argv[1], sys.argv[2:])\n"
+        "    pool = ProcessPoolExecutor(2, mp_context=ctx, initializer=_init_worker)\n"
+        "    asleep = pool.submit(_in_worker, time.sleep, 120)\n"
+        "    training = pool.submit(_in_worker, train, sys.argv[1], sys.argv[2:])\n"
+        "    print(*{p.pid for p in pool._processes.values()}, flush=True)\n"
         "    time.sleep(600)\n"
     )
     run = tmp_path / "run"
@@ -568,18 +539,13 @@ def test_a_killed_sweeps_training_worker_leaves_a_checkpoint(tmp_path):
     sweep = subprocess.Popen([sys.executable, str(script), str(run), *overrides],
                              stdout=subprocess.PIPE, text=True)  # fmt: skip
     try:
-        worker = int(sweep.stdout.readline())
-        deadline = time.monotonic() + 120
-        while not (run / "metrics.csv").is_file() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert (run / "metrics.csv").is_file(), "the run did not start"
+        workers = [int(pid) for pid in sweep.stdout.readline().split()]
+        assert len(workers) == 2 and all(_alive(w) for w in workers)
+        assert wait_until(lambda: (run / "metrics.csv").is_file(), 120), "the run did not start"
         assert not (run / "latest").exists()
         sweep.send_signal(signal.SIGKILL)
         sweep.wait(10)
-        deadline = time.monotonic() + 30
-        while _alive(worker) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert not _alive(worker), "the worker outlived its sweep"
+        assert wait_until(lambda: not any(_alive(w) for w in workers), 30), "a worker trains on"
     finally:
         sweep.kill()
         sweep.stdout.close()
@@ -606,10 +572,7 @@ def test_ctrl_c_stops_a_sweep_with_a_checkpoint_per_run_in_training(tmp_path):
     sweep = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, start_new_session=True,
                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     try:
-        deadline = time.monotonic() + 120
-        while not (run / "metrics.csv").is_file() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert (run / "metrics.csv").is_file(), "the run did not start"
+        assert wait_until(lambda: (run / "metrics.csv").is_file(), 120), "the run did not start"
         os.killpg(sweep.pid, signal.SIGINT)
         err = sweep.communicate(timeout=60)[1]
     finally:
@@ -625,10 +588,7 @@ def test_ctrl_c_stops_a_sweep_with_a_checkpoint_per_run_in_training(tmp_path):
             return False
         return True
 
-    deadline = time.monotonic() + 15
-    while group_alive() and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert not group_alive(), "a process of the sweep outlived it"
+    assert wait_until(lambda: not group_alive(), 15), "a process of the sweep outlived it"
     from torchrl_gdq.train import Trainer
 
     resumed = Trainer.resume(run)

@@ -7,10 +7,10 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 import torch
+from conftest import wait_until
 
 from torchrl_gdq.cli import main as cli_main
 from torchrl_gdq.train import NonFiniteLossError, Trainer, TrainingInterrupted, load_config
@@ -148,23 +148,17 @@ def test_resume_is_bit_exact(tmp_path):
     assert sample_a == sample_b
 
 
-def _wait_for(predicate, timeout_s: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not predicate() and time.monotonic() < deadline:
-        time.sleep(0.01)
-
-
 def test_stop_requests_first_signal_asks_a_second_ctrl_c_stops_at_once():
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     with _StopRequests() as stop:
         assert stop.signum is None
         os.kill(os.getpid(), signal.SIGTERM)
-        _wait_for(lambda: stop.signum is not None)
+        assert wait_until(lambda: stop.signum is not None, 5)
         assert stop.signum == signal.SIGTERM
         os.kill(os.getpid(), signal.SIGTERM)  # ignored: the stop is under way
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGINT)
-            _wait_for(lambda: False, 2.0)
+            wait_until(lambda: False, 2)
         assert stop.signum == signal.SIGTERM
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
 
@@ -184,7 +178,7 @@ def test_ctrl_c_mid_batch_checkpoints_and_the_resumed_run_is_bit_exact(tmp_path,
         add(batch)
         if stopped.frames == 320:
             os.kill(os.getpid(), signal.SIGINT)
-            _wait_for(lambda: False, 0.05)  # the handler has run
+            wait_until(lambda: False, 0.05)  # the handler has run
 
     monkeypatch.setattr(stopped.metrics, "add", add_then_interrupt)
     with pytest.raises(TrainingInterrupted) as stop:
@@ -218,7 +212,7 @@ def test_cli_sigterm_to_the_process_group_leaves_a_checkpoint(tmp_path):
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, start_new_session=True,
                             env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
     try:
-        _wait_for(lambda: (run / "metrics.csv").is_file() or proc.poll() is not None, 120)
+        wait_until(lambda: (run / "metrics.csv").is_file() or proc.poll() is not None, 120)
         assert proc.poll() is None, proc.stderr.read()
         os.killpg(proc.pid, signal.SIGTERM)
         err = proc.communicate(timeout=120)[1]
