@@ -293,7 +293,7 @@ class Trainer:
                 "beta": self._beta(),
             },
             "history": self.history,
-            "update_stats": list(self.update_stats),
+            "update_stats": [{k: v.cpu() for k, v in u.items()} for u in self.update_stats],
             "eval_history": self.eval_history,
             "final_eval": self.final_eval,
             "rng": {
@@ -327,7 +327,9 @@ class Trainer:
             c["last_ckpt"],
         )
         self.history = list(state["history"])
-        self.update_stats = list(state.get("update_stats", []))
+        self.update_stats = [
+            {k: v.to(self.device) for k, v in u.items()} for u in state.get("update_stats", [])
+        ]
         self.eval_history = list(state["eval_history"])
         self.final_eval = state.get("final_eval")
         if replay is not None:
