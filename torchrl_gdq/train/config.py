@@ -14,6 +14,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 import typing
@@ -518,7 +519,12 @@ def _from_text(key: str, text: str, hint: Any) -> Any:
 
 
 def _hints(obj: Any) -> dict[str, Any]:
-    return typing.get_type_hints(type(obj))
+    return _type_hints(type(obj))
+
+
+@functools.cache
+def _type_hints(cls: type) -> dict[str, Any]:  # get_type_hints evaluates every annotation
+    return typing.get_type_hints(cls)
 
 
 def _is_section(hint: Any) -> bool:
