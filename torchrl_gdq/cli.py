@@ -20,6 +20,7 @@ import argparse
 import json
 import os
 import sys
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -216,7 +217,14 @@ def _print_summary(summary: dict) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="torchrl-gdq", description=__doc__.split("\n")[0])
+    examples = textwrap.dedent(__doc__.split("Examples::", 1)[1]).strip("\n")
+    p = argparse.ArgumentParser(
+        prog="torchrl-gdq",
+        description="Train, evaluate, export and benchmark GDQ and its baselines (IQL, VDN,\n"
+        "QMIX). Ctrl-C during training writes a checkpoint that `resume` continues.",
+        epilog="examples:\n" + textwrap.indent(examples, "  "),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train an algorithm (gdq, qmix, vdn, iql)")
     t.add_argument("--config", help="YAML config file")
@@ -225,7 +233,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     t.set_defaults(func=_cmd_train)
     r = sub.add_parser("resume", help="continue a run from its latest checkpoint")
-    r.add_argument("run_dir")
+    r.add_argument("run_dir", help="the run folder (it holds `latest` and the checkpoints)")
     r.set_defaults(func=_cmd_resume)
     e = sub.add_parser("eval", help="evaluate a checkpoint greedily")
     e.add_argument("checkpoint", help="a checkpoint folder, or a run folder (its latest)")
