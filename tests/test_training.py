@@ -372,3 +372,27 @@ def test_whole_loop_on_cuda(tmp_path, algo):
     resumed = Trainer.resume(tmp_path)
     assert resumed.frames == 512 and next(resumed.qnet.parameters()).device.type == "cuda"
     resumed.close()
+
+
+def test_same_training_names_what_differs():
+    """``benchmarks/same_training.py``'s comparison: identical runs give nothing; a changed
+    tensor, update count or logged value is named."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "same_training.py"
+    spec = importlib.util.spec_from_file_location("same_training", path)
+    same = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(same)
+    run = {"state": {"w": torch.ones(3), "b": torch.zeros(1)}, "updates": 8,
+           "rows": [{"frames": 128.0, "train/success": math.nan}]}  # fmt: skip
+    twin = {"state": {k: v.clone() for k, v in run["state"].items()}, "updates": 8,
+            "rows": [{"frames": 128.0, "train/success": math.nan}]}  # fmt: skip
+    assert same.compare(run, twin) == []
+    twin["state"]["w"][1] += 1e-7
+    twin["updates"] = 9
+    twin["rows"][0]["frames"] = 129.0
+    diffs = same.compare(run, twin)
+    assert any(d.startswith("w: max |difference|") for d in diffs)
+    assert "updates: 8 and 9" in diffs and any("logged rows" in d for d in diffs)
+    assert not any(d.startswith("b:") for d in diffs)
