@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{len(here['state'])} tensors, {here['updates']} updates, {len(here['rows'])} logged rows"
     )
     if not diffs:
-        print(f"identical: {what} (RUN{''.join(' ' + o for o in a.overrides)})")
+        print(f"identical: {what} (the script's run{''.join(' ' + o for o in a.overrides)})")
         return 0
     print(f"different ({what}):\n" + "\n".join(f"- {d}" for d in diffs))
     return 1
