@@ -579,7 +579,7 @@ def test_ctrl_c_stops_a_sweep_with_a_checkpoint_per_run_in_training(tmp_path):
         if sweep.poll() is None:
             os.killpg(sweep.pid, signal.SIGKILL)
     assert sweep.returncode == 130, err
-    assert "sweep stopped; each run in training wrote a checkpoint" in err
+    assert "sweep stopped; runs in training were given 120 s to write a checkpoint" in err
 
     def group_alive() -> bool:
         try:

@@ -107,6 +107,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from torchrl_gdq.bench.sweep import (
+        STOP_GRACE_S,
         SweepError,
         describe_plan,
         load_sweep,
@@ -134,8 +135,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         return 2
     except KeyboardInterrupt:
         print(
-            "torchrl-gdq: sweep stopped; each run in training wrote a checkpoint, and the same "
-            "command continues the sweep",
+            "torchrl-gdq: sweep stopped; runs in training were given "
+            f"{STOP_GRACE_S:.0f} s to write a checkpoint, and the same command continues the "
+            "sweep from each run's latest one",
             file=sys.stderr,
         )
         return 130
