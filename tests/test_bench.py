@@ -253,6 +253,8 @@ def test_report_from_a_fixture_results_folder(tmp_path):
     # Table I layout: our mean ± std beside the paper's
     md = (out / "report.md").read_text()
     assert "torchrl-gdq report fixture" in md and "Test CPU" in md
+    # 12 runs: training 4 x (60 + 61 + 62) s, wall time 4 x (70 + 71 + 72) s
+    assert "- Measured cost: 12 runs, 732 s (0.2 h) of training and 852 s (0.2 h) of wall" in md
     assert (
         "| GDQ | 4 | 30.0 ± 1.0 | 30.1 ± 2.7 | 242 ± 2 | 242 ± 18 | 0.8 ± 0.3 | 0.8 ± 1.8 |" in md
     )

@@ -38,7 +38,7 @@ from torchrl_gdq.bench.protocol import (
     sweep_from_dict,
 )
 from torchrl_gdq.bench.provenance import gpu_model
-from torchrl_gdq.bench.run import RESULT_FILE
+from torchrl_gdq.bench.run import RESULT_FILE, run_wall_time_s
 
 __all__ = [
     "INDEX",
@@ -124,8 +124,7 @@ def manifest_of(results_dir: str | Path, machine: str) -> dict[str, Any]:
         return values[0] if len(values) == 1 else values
 
     cfgs = [r["config"] for r in results]
-    # a run continued from a checkpoint trained in earlier attempts too: at least that long
-    walls = [max(r["wall_time_s"], r["train_time_s"]) for r in results]
+    walls = [run_wall_time_s(r) for r in results]
     return {
         "format": MANIFEST_FORMAT,
         "protocol": sweep.name,

@@ -29,6 +29,7 @@ __all__ = [
     "check_same_config",
     "execute_run",
     "run_progress",
+    "run_wall_time_s",
 ]
 
 RESULT_FILE = "result.json"  # the marker of a finished run
@@ -89,6 +90,12 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(json.dumps(data, indent=2, default=float))
     os.replace(tmp, path)
+
+
+def run_wall_time_s(result: dict[str, Any]) -> float:
+    """A finished run's wall time in seconds over all its attempts, from its ``result.json``:
+    at least its whole training time, however often it was continued."""
+    return max(float(result["wall_time_s"]), float(result["train_time_s"]))
 
 
 def execute_run(spec: RunSpec) -> dict[str, Any]:

@@ -13,6 +13,7 @@ from typing import Any
 
 from torchrl_gdq.bench import stats
 from torchrl_gdq.bench.results import NAVIGATION, Metric, ReportMetrics
+from torchrl_gdq.bench.run import run_wall_time_s
 
 __all__ = [
     "ci",
@@ -197,6 +198,10 @@ def poi_summary(
     return pois, rows
 
 
+def _seconds_hours(seconds: float) -> str:
+    return f"{seconds:.0f} s ({seconds / 3600:.1f} h)"
+
+
 def provenance(results_dirs: Sequence[Path], runs: list[dict[str, Any]], command: str) -> list[str]:
     """The report's opening: title, description, command, finished vs planned runs, the stated
     cost, the machines, the code commit and the budget reached per run."""
@@ -241,5 +246,8 @@ def provenance(results_dirs: Sequence[Path], runs: list[dict[str, Any]], command
         f"- Budget per run: total_frames {budget['total_frames']}, time_budget_s "
         f"{budget['time_budget_s']} (0: none); reached {min(frames)}–{max(frames)} frames in "
         f"{min(times):.0f}–{max(times):.0f} s of training per run.",
+        f"- Measured cost: {len(runs)} runs, {_seconds_hours(sum(times))} of training and "
+        f"{_seconds_hours(sum(map(run_wall_time_s, runs)))} of wall time in all (start-up, "
+        "checkpoints and evaluation included; divide by the workers for the sweep's duration).",
     ]
     return lines
