@@ -15,13 +15,13 @@ description: >-
   levelling off (N = 2: 300k env steps, N = 4: 400k, N = 8: 600k), then evaluated greedily on
   the unseen `test` map with the same goal sequence for every run (1000 steps x 8 envs).
 cost: >-
-  Measured for seed 0 of every algorithm on a 2-core AMD EPYC (Zen 3), two runs at a time, 1
-  torch thread each: training 281-334 s per run at N = 2 (300k env steps, 0.9-1.07k/s),
-  515-680 s at N = 4 (400k, 590-780/s) and 923-1749 s at N = 8 (600k, 340-650/s; QMIX the
-  slowest, IQL the fastest), ~10 s more each for start-up, checkpoints and the evaluation:
-  ~3.2 run-hours per seed, ~16 run-hours for the 75 runs, ~8 h with --workers 2 on 2 cores.
-  Disk: ~0.5 GB per running N = 8 run (the replay buffer in its checkpoint), a few MB per
-  finished run.
+  Measured over the 75 runs on a 2-core AMD EPYC (Zen 3), two runs at a time, 1 torch thread
+  each: training 220-383 s per run at N = 2 (300k env steps, 0.78-1.37k/s), 398-732 s at
+  N = 4 (400k, 0.55-1.0k/s) and 784-1972 s at N = 8 (600k, 0.30-0.77k/s; QMIX the slowest),
+  ~10 s more each for start-up, checkpoints and the evaluation: 13.9 h of training and 14.1 h
+  of wall time in all (~2.8 run-hours per seed), ~7 h with --workers 2 on 2 cores. Disk:
+  ~0.5 GB per running N = 8 run (the replay buffer in its checkpoint), a few MB per finished
+  run.
 base:
   env.name: navigation
   logging.interval_frames: 5000
