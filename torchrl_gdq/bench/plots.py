@@ -48,6 +48,8 @@ def plot_curves(
     """Training curves, mean ± std over seeds, one line per algorithm: a row of panels per
     metric, a column per task (a run's ``"task"``); x is ``frames`` or epochs per robot."""
     plt = _plt()
+    from matplotlib.ticker import EngFormatter
+
     ylim = {"success": (0.0, 100.0)} if ylim is None else ylim
     rows, cols = len(metrics), len(tasks)
     fig, axes = plt.subplots(rows, cols, figsize=(max(4.2 * cols, 5.6), 3.4 * rows), squeeze=False)
@@ -79,6 +81,7 @@ def plot_curves(
             ax = axes[row][col]
             ax.set_title(task_title(t))
             ax.set_xlabel("env steps (all envs)" if curve_x == "frames" else "epochs per robot")
+            ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 100k, not 100000
             if m.key in ylim:
                 ax.set_ylim(*ylim[m.key])
             ax.grid(alpha=0.3)
@@ -115,8 +118,9 @@ def plot_iqm(iqms, algos, tasks, path: Path, reps: int) -> None:
         ax.set_title(f"IQM {LABELS[m]}" + (" (lower is better)" if m in LOWER_IS_BETTER else ""),
                      fontsize=9)  # fmt: skip
         ax.grid(alpha=0.3, axis="y")
-    axes[0][0].legend(fontsize=8)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
     fig.suptitle(f"Unseen-map IQM with 95 % stratified bootstrap CIs ({reps} reps)", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))  # the legend below the panels, off the bars
     fig.savefig(path, dpi=100)
     plt.close(fig)
