@@ -204,7 +204,7 @@ def _seconds_hours(seconds: float) -> str:
 
 def provenance(results_dirs: Sequence[Path], runs: list[dict[str, Any]], command: str) -> list[str]:
     """The report's opening: title, description, command, finished vs planned runs, the stated
-    cost, the machines, the code commit and the budget reached per run."""
+    cost, the machines, the code commit, the budget reached per run and the measured cost."""
     infos = [(d, sweep_info(d)) for d in results_dirs]
     names = [str(info.get("name", d.name)) for d, info in infos]
     lines = [f"# {' + '.join(names)}: results", ""]
