@@ -548,13 +548,16 @@ class Trainer:
 # ---------------------------------------------------------------------------------------------
 def _async_collector_kwargs() -> dict[str, Any]:
     """One collector process; it reads the learner's weights in shared memory (non-atomic, so
-    every optimizer step is visible at once, and ``update_policy_weights_`` is cheap)."""
+    every optimizer step is visible at once, and ``update_policy_weights_`` is cheap). The
+    learner does not wait for the process to acknowledge an update (``sync=False``): a process
+    stopped by the signal that stops the learner (Ctrl-C, ``kill`` of the process group)
+    never answers, and a wait for it would hang the learner before its checkpoint."""
     from torchrl.weight_update import SharedMemWeightSyncScheme
 
     return {
         "num_collectors": 1,
         "sync": False,
-        "weight_sync_schemes": {"policy": SharedMemWeightSyncScheme(atomic=False)},
+        "weight_sync_schemes": {"policy": SharedMemWeightSyncScheme(sync=False, atomic=False)},
     }
 
 
